@@ -1,0 +1,1 @@
+"""jaxsph: differentiable smoothed-particle hydrodynamics in JAX."""

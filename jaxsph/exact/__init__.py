@@ -1,0 +1,4 @@
+"""Exact solutions used as references for the SPH solvers."""
+from .riemann import RiemannState, sample, star_state
+
+__all__ = ["RiemannState", "sample", "star_state"]

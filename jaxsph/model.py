@@ -1,0 +1,65 @@
+"""A `Model` bundles the static choices of a run (kernel, box, density stage, composed
+physics term, neighbour search) and evaluates rates for a state.
+
+evaluate(model, state, nbrs, params) -> (Rates, Fields, dt_max, nbrs)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax.numpy as jnp
+
+from jaxsph.kernels import Kernel
+from jaxsph.neighbours import NeighbourList, Search, make_pairs
+from jaxsph.physics.term import Term
+from jaxsph.space import Box, from_box
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Model:
+    """Static description of the physics of a scene.
+
+    Attributes:
+      kernel: smoothing kernel (its `dim` is the problem's dimension).
+      box: the domain.
+      fields_fn: density stage, (state, pairs, params) -> Fields.
+      term: the composed physics term (see `physics.compose`).
+      search: neighbour search.
+      radius_fn: state -> [] search radius; default kernel.support * max(h).
+    """
+
+    kernel: Kernel
+    box: Box
+    fields_fn: Callable
+    term: Term
+    search: Search
+    radius_fn: Callable | None = None
+
+    @property
+    def displacement_fn(self):
+        return from_box(self.box)[0]
+
+    @property
+    def shift_fn(self):
+        return from_box(self.box)[1]
+
+    def radius(self, state):
+        if self.radius_fn is not None:
+            return self.radius_fn(state)
+        return self.kernel.support * jnp.max(state.smoothing_length)
+
+    def allocate(self, state) -> NeighbourList:
+        """Host side: a neighbour list sized for `state`."""
+        return self.search.allocate(state.position, float(self.radius(state)))
+
+
+def evaluate(model: Model, state, nbrs: NeighbourList, params):
+    """Rates of `state`: (Rates, Fields, dt_max [], updated NeighbourList)."""
+    nbrs = model.search.update(state.position, model.radius(state), nbrs)
+    pairs = make_pairs(state.position, nbrs, model.displacement_fn)
+    fields = model.fields_fn(state, pairs, params)
+    rates = model.term.rates(state, fields, pairs, params)
+    dt_max = model.term.max_dt(state, fields, pairs, params)
+    return rates, fields, dt_max, nbrs

@@ -1,0 +1,87 @@
+"""The neighbour-search contract shared by every search.
+
+A search is a `Search(kind, allocate, update)` of pure functions:
+  nbrs = search.allocate(position, radius, grow=1.0) # host side: sizes capacities
+  nbrs = search.update(position, radius, nbrs)      # jit-able: fixed shapes
+`radius` is the largest interaction radius the step needs (kernel support x max h).
+Overflow of any capacity, or a radius beyond what the list was built for, sets the
+sticky flag `nbrs.did_overflow`; the host then calls `allocate` again and redoes the
+chunk (never a silently truncated list); `grow` > 1 widens the head-room on retries. `make_pairs` turns a list into `Pairs`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxsph.state import Pairs
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class NeighbourList:
+    """Candidate partners in dense format.
+
+    Attributes:
+      idx: [n, k] int; row i holds candidates j of i, padded with n.
+      did_overflow: [] bool, sticky: some capacity or the built radius was exceeded.
+      reference_position: [n, dim] positions at the last rebuild.
+      cutoff: [] radius (interaction radius + skin) the list was built for.
+      inner: implementation data (e.g. a jax-md NeighborList), or None.
+    """
+
+    idx: jax.Array
+    did_overflow: jax.Array
+    reference_position: jax.Array
+    cutoff: jax.Array
+    inner: Any = None
+
+    def replace(self, **changes) -> "NeighbourList":
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def capacity(self) -> int:
+        return self.idx.shape[1]
+
+
+class Search(NamedTuple):
+    """A neighbour search: `allocate(position, radius)` on the host, then
+    `update(position, radius, nbrs)` inside jit."""
+
+    kind: str
+    allocate: Callable[..., NeighbourList]
+    update: Callable[..., NeighbourList]
+
+
+def max_displacement(displacement_fn, position, reference):
+    """max_i |position_i - reference_i| under the box's displacement: []."""
+    dx = jax.vmap(displacement_fn)(position, reference)
+    return jnp.sqrt(jnp.max(jnp.sum(dx * dx, axis=-1)))
+
+
+def make_pairs(position, nbrs: NeighbourList, displacement_fn) -> Pairs:
+    """Pair geometry for the candidates in `nbrs`.
+
+    Args:
+      position: [n, dim].
+      nbrs: list with idx [n, k] (padding index n).
+      displacement_fn: displacement(r_a, r_b) -> r_a - r_b for single [dim] vectors.
+    Returns:
+      Pairs with mask True for real partners j != i; r is 0 and has a finite gradient
+      on padded slots and for coincident particles (double-where).
+    """
+    n = position.shape[0]
+    j = nbrs.idx
+    i = jnp.arange(n)[:, None]
+    mask = (j < n) & (j != i)
+    safe_j = jnp.where(mask, j, 0)
+    x_j = position[safe_j]
+    dx = jax.vmap(jax.vmap(displacement_fn, (None, 0)), (0, 0))(position, x_j)
+    dx = jnp.where(mask[..., None], dx, 0.0)
+    r2 = jnp.sum(dx * dx, axis=-1)
+    positive = r2 > 0
+    r = jnp.where(positive, jnp.sqrt(jnp.where(positive, r2, 1.0)), 0.0)
+    return Pairs(j=safe_j, mask=mask, dx=dx, r=r)

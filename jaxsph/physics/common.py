@@ -1,0 +1,24 @@
+"""Pair helpers shared by the hydrodynamic terms."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from jaxsph.kernels import Kernel
+from jaxsph.state import Pairs
+
+
+def symmetric_grad_w(kernel: Kernel, pairs: Pairs, smoothing_length, symmetrise: bool):
+    """grad_i W_ij: [n, k, dim]; the mean of grad W(h_i) and grad W(h_j) when `symmetrise`
+    (SPEC, variable h), else grad W(h_i) (exact when h is one value for all)."""
+    h_i = smoothing_length[:, None]
+    grad = kernel.grad_w(pairs.dx, pairs.r, h_i)
+    if symmetrise:
+        grad = 0.5 * (grad + kernel.grad_w(pairs.dx, pairs.r, smoothing_length[pairs.j]))
+    return jnp.where(pairs.mask[..., None], grad, 0.0)
+
+
+def relative_velocity(velocity, pairs: Pairs):
+    """v_i - v_j: [n, k, dim], zero on padded slots."""
+    return jnp.where(pairs.mask[..., None], velocity[:, None, :] - velocity[pairs.j], 0.0)
+

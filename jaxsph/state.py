@@ -1,0 +1,149 @@
+"""Pytrees that flow through a run: the particle `State`, the per-evaluation `Fields`,
+the neighbour `Pairs` geometry and the `Rates` a physics term returns.
+
+All are frozen dataclasses registered with JAX; update them with `.replace(...)`.
+Per-term extra fields (e.g. a time-dependent viscosity alpha) live in the `extra`
+dicts under the term's name, with matching keys in `State.extra` and `Rates.extra`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+
+
+def _register(cls):
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    cls.replace = lambda self, **changes: dataclasses.replace(self, **changes)
+    return jax.tree_util.register_dataclass(cls)
+
+
+@_register
+class State:
+    """Particle state.
+
+    Attributes:
+      position: [n, dim] coordinates.
+      velocity: [n, dim].
+      mass: [n].
+      internal_energy: [n] specific internal energy u.
+      smoothing_length: [n] h (kernel support is `kernel.support * h`).
+      time: [] simulation time.
+      extra: dict of per-term evolved fields, e.g. {"alpha": [n]}.
+    """
+
+    position: Array
+    velocity: Array
+    mass: Array
+    internal_energy: Array
+    smoothing_length: Array
+    time: Array
+    extra: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return self.position.shape[0]
+
+    @property
+    def dim(self) -> int:
+        return self.position.shape[1]
+
+
+@_register
+class Fields:
+    """Quantities derived from a state at one rates evaluation (density stage + EOS).
+
+    Attributes:
+      density: [n] rho_i = sum_j m_j W(r_ij, h_i).
+      pressure: [n] P_i.
+      sound_speed: [n] c_i.
+      smoothing_length: [n] the h used (solved h for variable smoothing).
+      omega: [n] grad-h factor Omega_i (ones for fixed h).
+    """
+
+    density: Array
+    pressure: Array
+    sound_speed: Array
+    smoothing_length: Array
+    omega: Array
+
+
+@_register
+class Pairs:
+    """Geometry of candidate pairs in dense neighbour format.
+
+    Row i lists candidate partners j of particle i; padded slots carry j = n and
+    mask False. Pair kernels are written for one (i, j) and mapped over [n, k].
+
+    Attributes:
+      j: [n, k] int partner indices (n marks a padded slot).
+      mask: [n, k] bool, True for a real partner j != i within the search radius.
+      dx: [n, k, dim] r_i - r_j (minimum image in periodic boxes).
+      r: [n, k] |r_i - r_j|, exactly 0 on padded slots.
+    """
+
+    j: Array
+    mask: Array
+    dx: Array
+    r: Array
+
+
+@_register
+class Rates:
+    """Time derivatives returned by a physics term; terms' rates are summed.
+
+    Attributes:
+      acceleration: [n, dim] dv/dt.
+      energy_rate: [n] du/dt.
+      extra: dict of d(extra field)/dt, keys matching `State.extra`.
+    """
+
+    acceleration: Array
+    energy_rate: Array
+    extra: dict = dataclasses.field(default_factory=dict)
+
+    def __add__(self, other: "Rates") -> "Rates":
+        extra = dict(self.extra)
+        for key, value in other.extra.items():
+            extra[key] = extra[key] + value if key in extra else value
+        return Rates(self.acceleration + other.acceleration,
+                     self.energy_rate + other.energy_rate, extra)
+
+
+def zero_rates(state: State) -> Rates:
+    """Rates of zeros shaped like `state` (extra rates zero for every extra field)."""
+    return Rates(jnp.zeros_like(state.velocity), jnp.zeros_like(state.internal_energy),
+                 {k: jnp.zeros_like(v) for k, v in state.extra.items()})
+
+
+def make_state(position, velocity, mass, internal_energy, smoothing_length, time=0.0,
+               extra: dict[str, Any] | None = None, dtype=None) -> State:
+    """Build a `State` from array-likes, casting floats to one dtype.
+
+    Args:
+      position: [n, dim] (a [n] array is read as dim = 1).
+      velocity: [n, dim] or [n] for dim = 1.
+      mass, internal_energy, smoothing_length: [n] or scalars broadcast to [n].
+      time: scalar.
+      dtype: float dtype; default the dtype of `position` (float64 needs jax_enable_x64).
+    """
+    position = jnp.asarray(position, dtype=dtype)
+    if position.ndim == 1:
+        position = position[:, None]
+    dtype = position.dtype
+    n = position.shape[0]
+    velocity = jnp.asarray(velocity, dtype).reshape(position.shape)
+
+    def per_particle(x):
+        return jnp.broadcast_to(jnp.asarray(x, dtype), (n,))
+
+    return State(position=position, velocity=velocity, mass=per_particle(mass),
+                 internal_energy=per_particle(internal_energy),
+                 smoothing_length=per_particle(smoothing_length),
+                 time=jnp.asarray(time, dtype),
+                 extra={k: jnp.asarray(v, dtype) for k, v in (extra or {}).items()})
