@@ -113,7 +113,8 @@ def describe_non_finite(state, step: int) -> str:
 
 def run(model: Model, state, params, *, output_times: Sequence[float],
         steps_per_chunk: int = 64, max_steps: int = 10_000_000, integrator: str = "rk2",
-        on_output: Callable | None = None, progress: bool = False,
+        on_output: Callable | None = None, on_chunk: Callable | None = None,
+        progress: bool = False,
         max_reallocations: int = 20) -> RunResult:
     """Advance `state` through every output time.
 
@@ -126,6 +127,7 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
       max_steps: stop with StepLimitError beyond this many steps.
       integrator: name in `integrate.INTEGRATORS`.
       on_output: called as on_output(index, state, fields) at each output time.
+      on_chunk: called as on_chunk(state, steps) after every accepted chunk (diagnostics).
       progress: show a tqdm progress bar.
     Returns:
       RunResult.
@@ -167,6 +169,8 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
                 if bar is not None:
                     bar.update(float(new_state.time) - float(state.time))
                 state, nbrs = new_state, new_nbrs
+                if on_chunk is not None:
+                    on_chunk(state, steps)
             fields, _ = fields_fn(state, nbrs, params)
             outputs.append((state, fields))
             if on_output is not None:
