@@ -19,6 +19,7 @@ import numpy as np
 
 from jaxsph.integrate import get_integrator
 from jaxsph.model import Model, evaluate
+from jaxsph.validate import check_state
 
 
 class NonFiniteError(FloatingPointError):
@@ -132,6 +133,7 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
     Returns:
       RunResult.
     """
+    check_state(state)
     times = [float(t) for t in output_times]
     t0 = float(state.time)
     if not times or any(b <= a for a, b in zip([t0] + times, times)):

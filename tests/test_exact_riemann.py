@@ -81,7 +81,7 @@ def test_sod_wave_structure():
                     shock - d, shock + d, 1.0])
     out = sample(xs, t, left=left, right=right, gamma=g)
     rho, vel, pre = (np.asarray(out[k]) for k in ("density", "velocity", "pressure"))
-    tol = dict(rtol=0, atol=1e-5)
+    tol = {"rtol": 0, "atol": 1e-5}
     np.testing.assert_allclose(rho[[0, 1]], 1.0, **tol)               # undisturbed left
     np.testing.assert_allclose(rho[2], 1.0, **tol)                    # fan head continuous
     np.testing.assert_allclose(rho[[3, 4, 5]], 0.42632, atol=1e-5)    # tail continuous, plateau
@@ -101,7 +101,7 @@ def test_sod_wave_structure():
 
 
 def _conserved(out, g):
-    rho, u, p = out["density"], out["velocity"], out["pressure"]
+    rho, u = out["density"], out["velocity"]
     return jnp.stack([rho, rho * u, rho * (0.5 * u**2 + out["internal_energy"])])
 
 
@@ -171,6 +171,9 @@ def test_vacuum_generation():
     assert np.all(rho[inside] == 0.0)
     assert np.all(np.asarray(out["pressure"])[inside] == 0.0)
     assert np.all(np.asarray(out["internal_energy"])[inside] == 0.0)
+    # velocity in vacuum is returned as x/t (continuous with the fan tails)
+    np.testing.assert_allclose(np.asarray(out["velocity"])[inside], np.asarray(x)[inside] / t,
+                               rtol=1e-12, atol=1e-12)
     assert np.all(rho[~inside] > 0)
     # the rarefaction fans go continuously to zero at the fronts
     edge = sample(jnp.array([s_l * t - 1e-6, s_r * t + 1e-6]), t, left=left, right=right, gamma=g)
@@ -199,7 +202,9 @@ def test_gradients_finite_everywhere(case):
     left, right = {"sod": SOD, "toro2": _states(2), "vacuum": VACUUM,
                    "right_vacuum": CONSERVATION_CASES["right_vacuum"][0]}[case]
     x = jnp.linspace(-3.0, 3.0, 2001)
-    to_arr = lambda s: RiemannState(*map(jnp.asarray, s))  # noqa: E731
+    def to_arr(s):
+        return RiemannState(*map(jnp.asarray, s))
+
     grads = jax.grad(loss_all, argnums=(2, 3, 4))(x, 0.3, to_arr(left), to_arr(right), GAMMA)
     assert all(bool(jnp.isfinite(v)) for v in jax.tree_util.tree_leaves(grads))
 
@@ -213,6 +218,8 @@ def test_initial_vacuum_states():
     x = jnp.array([front * t - 1e-3, front * t + 1e-3, 3.0])
     out = sample(x, t, left=left, right=RiemannState(0.0, 0.0, 0.0), gamma=g)
     assert float(out["density"][0]) > 0 and np.all(np.asarray(out["density"][1:]) == 0)
+    np.testing.assert_allclose(out["velocity"][1:], x[1:] / t, rtol=1e-12)
+    np.testing.assert_allclose(out["pressure"][1:], 0.0, atol=0)
     # mirror image: left vacuum, right gas moving with -0.5
     mirror = sample(-x, t, left=RiemannState(0.0, 0.0, 0.0), right=left._replace(velocity=-0.5),
                     gamma=g)
@@ -306,7 +313,7 @@ def test_random_states_against_bisection():
     vel = rng.uniform(-3, 3, (2, n))
     g = 5.0 / 3.0
     left, right = RiemannState(rho[0], vel[0], pre[0]), RiemannState(rho[1], vel[1], pre[1])
-    p_all, u_all, vac_all = star_state(left, right, g, return_vacuum=True)   # broadcasting
+    p_all, _, vac_all = star_state(left, right, g, return_vacuum=True)   # broadcasting
     p_vm, _ = jax.vmap(lambda l, r: star_state(l, r, g))(left, right)
     np.testing.assert_allclose(p_vm, p_all, rtol=1e-13)
     n_checked = 0
@@ -318,8 +325,10 @@ def test_random_states_against_bisection():
         if vacuum:
             assert float(p_all[i]) == 0.0
             continue
-        f = lambda p: (_pressure_function_np(p, *wl, g)  # noqa: E731
-                       + _pressure_function_np(p, *wr, g) + wr[1] - wl[1])
+        def f(p, wl=wl, wr=wr):
+            return (_pressure_function_np(p, *wl, g) + _pressure_function_np(p, *wr, g)
+                    + wr[1] - wl[1])
+
         lo, hi = 0.0, max(wl[2], wr[2])
         while f(hi) < 0:
             hi *= 2

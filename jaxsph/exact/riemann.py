@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 from jax import lax
 
-__all__ = ["RiemannState", "star_state", "sample"]
+__all__ = ["RiemannState", "sample", "star_state"]
 
 
 class RiemannState(NamedTuple):
@@ -118,10 +118,11 @@ def _solve(left, right, gamma, iterations):
 
     p_star = jnp.where(vac, 0.0, p)
     u_star = jnp.where(vac, 0.5 * (s_vl + s_vr), u)
-    return dict(g=g, rl=rl, ul=ul, pl=pl, al=al, rr=rr, ur=ur, pr=pr, ar=ar,
-                rl_s=rl_s, pl_s=pl_s, al_s=al_s, rr_s=rr_s, pr_s=pr_s, ar_s=ar_s,
-                vac_l=vac_l, vac_r=vac_r, vac=vac, s_vl=s_vl, s_vr=s_vr,
-                p=p_star, u=u_star, p_safe=jnp.where(vac, one, p))
+    return {"g": g, "rl": rl, "ul": ul, "pl": pl, "al": al,
+            "rr": rr, "ur": ur, "pr": pr, "ar": ar,
+            "rl_s": rl_s, "pl_s": pl_s, "al_s": al_s, "rr_s": rr_s, "pr_s": pr_s, "ar_s": ar_s,
+            "vac_l": vac_l, "vac_r": vac_r, "vac": vac, "s_vl": s_vl, "s_vr": s_vr,
+            "p": p_star, "u": u_star, "p_safe": jnp.where(vac, one, p)}
 
 
 def star_state(left, right, gamma, *, iterations=30, return_vacuum=False):
@@ -216,4 +217,5 @@ def sample(x, t, *, left, right, gamma, x0=0.0, iterations=30):
     rho, u, p = (jnp.where(evolved, a, b) for a, b in ((rho, rho0), (u, u0), (p, p0)))
     pos = rho > 0
     e = jnp.where(pos, p / ((s["g"] - 1.0) * jnp.where(pos, rho, 1.0)), 0.0)
-    return dict(density=rho, velocity=u, pressure=jnp.where(pos, p, 0.0), internal_energy=e)
+    return {"density": rho, "velocity": u, "pressure": jnp.where(pos, p, 0.0),
+            "internal_energy": e}

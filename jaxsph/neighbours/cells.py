@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
-from jax_md import partition
-from jax_md import space as md_space
 
 from jaxsph.neighbours.base import NeighbourList, Search
 from jaxsph.space import Box
@@ -27,6 +25,11 @@ def cell_list(box: Box, *, skin: float = 0.25, capacity_multiplier: float = 1.25
       skin: cutoff = radius * (1 + skin); jax-md's dr_threshold = radius * skin.
       capacity_multiplier: jax-md's head-room on cell and neighbour capacities.
     """
+    # jax-md's package import costs ~10 s (it imports all of its modules): pay it
+    # only when a cell list is actually asked for.
+    from jax_md import partition
+    from jax_md import space as md_space
+
     dim = len(box.lower)
     if dim not in (2, 3):
         raise ValueError(f"cell_list needs dim 2 or 3 (jax-md), got {dim}; "

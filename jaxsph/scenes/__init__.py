@@ -1,0 +1,23 @@
+"""Scene registry: `build(name, **overrides) -> Setup`; `SCENES` maps names to `Scene`s."""
+
+from __future__ import annotations
+
+from jaxsph.scenes.base import Parameter, Scene, Setup
+from jaxsph.scenes.riemann import SCENES as _RIEMANN
+
+SCENES: dict[str, Scene] = dict(_RIEMANN)
+
+
+def get_scene(name: str) -> Scene:
+    """The scene called `name`; ValueError lists the valid names."""
+    if name not in SCENES:
+        raise ValueError(f"unknown scene {name!r}; valid scenes: {', '.join(SCENES)}")
+    return SCENES[name]
+
+
+def build(name: str, **overrides) -> Setup:
+    """Build scene `name` with parameter overrides (validated before any compilation)."""
+    return get_scene(name).build(**overrides)
+
+
+__all__ = ["Parameter", "Scene", "Setup", "SCENES", "get_scene", "build"]

@@ -1,0 +1,95 @@
+"""Parameters and model assembly shared by the gas-dynamics scenes.
+
+`hydro_parameters(...)` declares the knobs every hydro scene has (kernel, smoothing,
+viscosity, time step, precision, neighbour search); `hydro_model(config, box)` turns
+them into a `Model` whose term list holds only what the configuration switches on:
+with alpha = beta = 0 the viscosity term is absent, not multiplied by zero.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxsph.density import fixed_density
+from jaxsph.kernels import KERNEL_NAMES, get_kernel
+from jaxsph.model import Model
+from jaxsph.neighbours import get_search
+from jaxsph.physics.hydro import hydro
+from jaxsph.physics.term import compose
+from jaxsph.physics.viscosity import monaghan_viscosity
+from jaxsph.scenes.base import Parameter
+from jaxsph.space import Box
+
+SMOOTHING = ("fixed", "variable")
+DTYPES = ("float64", "float32")
+
+
+def hydro_parameters(*, gamma: float, smoothing: str = "variable", eta: float = 1.2,
+                     searches=("auto", "all_pairs", "sorted_1d", "cell_list")) -> tuple:
+    """The common hydro parameters with scene-specific defaults."""
+    return (
+        Parameter("gamma", gamma, float, "adiabatic index", low=1.0, low_open=True),
+        Parameter("kernel", "cubic", str, "smoothing kernel", choices=KERNEL_NAMES),
+        Parameter("smoothing", smoothing, str,
+                  "fixed: one h for all particles and times; variable: rho h^d = const",
+                  choices=SMOOTHING),
+        Parameter("eta", eta, float, "h = eta (m / rho)^(1/d); fixed h uses the sparsest state",
+                  low=0.5, high=3.0),
+        Parameter("alpha", 1.0, float, "Monaghan viscosity alpha (alpha = beta = 0: term off)",
+                  low=0.0),
+        Parameter("beta", 2.0, float, "Monaghan viscosity beta", low=0.0),
+        Parameter("epsilon", 0.01, float, "viscosity epsilon in mu_ij", low=0.0, low_open=True),
+        Parameter("cfl", 0.3, float, "Courant number C_CFL", low=0.0, high=1.0, low_open=True),
+        Parameter("neighbours", "auto", str, "neighbour search", choices=tuple(searches)),
+        Parameter("dtype", "float64", str, "floating-point precision", choices=DTYPES),
+    )
+
+
+def float_dtype(config: dict):
+    """The dtype asked for; float64 needs jax_enable_x64 (a clear error otherwise)."""
+    if config["dtype"] == "float64":
+        if not jax.config.read("jax_enable_x64"):
+            raise ValueError("dtype=float64 needs 64-bit JAX: call "
+                             "jax.config.update('jax_enable_x64', True) first, or use dtype=float32")
+        return jnp.float64
+    return jnp.float32
+
+
+def hydro_params(config: dict) -> dict:
+    """The differentiable parameter pytree of a hydro scene."""
+    dtype = float_dtype(config)
+
+    def f(x):
+        return jnp.asarray(x, dtype)
+
+    params = {"eos": {"gamma": f(config["gamma"])}, "timestep": {"cfl": f(config["cfl"])}}
+    if viscosity_on(config):
+        params["viscosity"] = {"alpha": f(config["alpha"]), "beta": f(config["beta"]),
+                               "epsilon": f(config["epsilon"])}
+    return params
+
+
+def viscosity_on(config: dict) -> bool:
+    return config["alpha"] > 0 or config["beta"] > 0
+
+
+def hydro_model(config: dict, box: Box, *, extra_terms=()) -> Model:
+    """Assemble density stage, terms and search from a resolved hydro config."""
+    dim = len(box.lower)
+    kernel = get_kernel(config["kernel"], dim)
+    variable = config["smoothing"] == "variable"
+    if variable:
+        from jaxsph import smoothing
+
+        fields_fn = smoothing.variable_density(kernel, eta=config["eta"])
+        radius_fn = smoothing.variable_radius(kernel)
+        terms = [hydro(kernel, symmetrise=True, grad_h=True)]
+    else:
+        fields_fn, radius_fn = fixed_density(kernel), None
+        terms = [hydro(kernel)]
+    if viscosity_on(config):
+        terms.append(monaghan_viscosity(kernel, symmetrise=variable))
+    terms.extend(extra_terms)
+    return Model(kernel=kernel, box=box, fields_fn=fields_fn, term=compose(*terms),
+                 search=get_search(config["neighbours"], box), radius_fn=radius_fn)

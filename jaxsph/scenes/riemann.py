@@ -1,0 +1,108 @@
+"""The talk's 1D Riemann problems (SPEC table; gamma = 1.4, interface at x = 0).
+
+Boundaries: a periodic tube [-1, 1) with the left state on [-1, 0) and the right
+state on [0, 1). The second interface at x = +-1 launches its own waves, which do not
+reach |x| < 0.5 by the last output time of any problem (Sod: they reach |x| = 0.65;
+Problem 3: 0.66; Problem 2: ~0.7), so results are compared on |x| < 0.5 only.
+Periodicity keeps momentum and energy exactly conserved (no wall particles).
+
+Set-ups (SPEC Test 2): `equal-mass` (default; spacing carries the density, the
+dense side has `resolution` particles per unit length) or `equal-spacing` (both sides
+`resolution` per unit length, masses carry the density).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.exact.riemann import RiemannState, sample
+from jaxsph.scenes.base import Parameter, Scene, Setup
+from jaxsph.scenes.common import float_dtype, hydro_model, hydro_params, hydro_parameters
+from jaxsph.space import Box
+from jaxsph.state import make_state
+
+BOX = Box(lower=(-1.0,), upper=(1.0,), periodic=True)
+REGION = (-0.5, 0.5)
+
+# name: (left rho, v, P), (right rho, v, P), output times, summary
+PROBLEMS = {
+    "sod": ((1.0, 0.0, 1.0), (0.125, 0.0, 0.1), (0.068, 0.14, 0.20),
+            "Problem 1, weak shock (Sod 1978)"),
+    "rarefaction": ((1.0, -2.0, 0.4), (1.0, 2.0, 0.4), (0.041, 0.079, 0.12),
+                    "Problem 2, fluid torn apart (double rarefaction, v = -2 / +2)"),
+    "strong-shock": ((1.0, 0.0, 1000.0), (1.0, 0.0, 0.01), (0.0031, 0.0061, 0.0091),
+                     "Problem 3, strong shock (P = 1000 / 0.01)"),
+}
+
+
+def _positions(rho_l, rho_r, resolution, setup):
+    """Lattice positions and masses on [-1, 0) and [0, 1): (x [n], m [n], spacing [n])."""
+    if setup == "equal-mass":
+        dense = max(rho_l, rho_r)
+        n_l = max(1, round(resolution * rho_l / dense))
+        n_r = max(1, round(resolution * rho_r / dense))
+    else:
+        n_l = n_r = resolution
+    dx_l, dx_r = 1.0 / n_l, 1.0 / n_r
+    x = np.concatenate([-1.0 + dx_l * (np.arange(n_l) + 0.5), dx_r * (np.arange(n_r) + 0.5)])
+    spacing = np.concatenate([np.full(n_l, dx_l), np.full(n_r, dx_r)])
+    mass = np.concatenate([np.full(n_l, rho_l * dx_l), np.full(n_r, rho_r * dx_r)])
+    return x, mass, spacing
+
+
+def riemann_setup(name: str, left, right, times, config: dict) -> Setup:
+    """Build a shock-tube Setup from left/right primitive states (rho, v, P)."""
+    dtype = float_dtype(config)
+    gamma = config["gamma"]
+    x, mass, spacing = _positions(left[0], right[0], config["resolution"], config["setup"])
+    is_left = x < 0
+    rho = np.where(is_left, left[0], right[0])
+    velocity = np.where(is_left, left[1], right[1])
+    pressure = np.where(is_left, left[2], right[2])
+    u = pressure / ((gamma - 1.0) * rho)
+    if config["smoothing"] == "fixed":
+        h = np.full_like(x, config["eta"] * spacing.max())  # the sparse side needs neighbours
+    else:
+        h = config["eta"] * spacing
+    state = make_state(x, velocity, mass, u, h, dtype=dtype)
+    times = tuple(times) if config["t_end"] is None else _scaled_times(times, config["t_end"])
+    left_state, right_state = RiemannState(*map(float, left)), RiemannState(*map(float, right))
+
+    def exact(x_, t):
+        return sample(jnp.asarray(x_), t, left=left_state, right=right_state, gamma=gamma)
+
+    return Setup(name=name, model=hydro_model(config, BOX), state=state,
+                 params=hydro_params(config), output_times=times, exact=exact,
+                 region=REGION, config=config)
+
+
+def _scaled_times(times, t_end):
+    """Output times scaled so that the last one is t_end."""
+    scale = t_end / times[-1]
+    return tuple(t * scale for t in times)
+
+
+def _parameters(default_resolution: int):
+    return (
+        Parameter("resolution", default_resolution, int,
+                  "particles per unit length in the dense state", low=16, high=10**7),
+        Parameter("setup", "equal-mass", str, "SPEC Test 2: equal-mass (b) or equal-spacing (a)",
+                  choices=("equal-mass", "equal-spacing")),
+        Parameter("t_end", None, float, "last output time (others scaled); default SPEC's",
+                  low=0.0, low_open=True),
+    ) + hydro_parameters(gamma=1.4)
+
+
+def _make_scene(name: str) -> Scene:
+    left, right, times, summary = PROBLEMS[name]
+
+    def builder(config):
+        return riemann_setup(name, left, right, times, config)
+
+    return Scene(name=name, summary=f"{summary}; outputs at t = {', '.join(map(str, times))}",
+                 parameters=_parameters(400), builder=builder)
+
+
+SCENES = {name: _make_scene(name) for name in PROBLEMS}
+

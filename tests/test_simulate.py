@@ -1,0 +1,82 @@
+"""The time loop: exact output times, overflow handled by re-allocation, no recompilation."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph.neighbours import sorted_1d
+from jaxsph.scenes import build
+from jaxsph.simulate import NonFiniteError, make_chunk, run
+
+
+def test_output_times_are_hit_exactly():
+    setup = build("sod", resolution=64, smoothing="fixed")
+    seen = []
+    result = run(setup.model, setup.state, setup.params, output_times=setup.output_times,
+                 steps_per_chunk=7, on_output=lambda i, s, f: seen.append(float(s.time)))
+    assert seen == list(setup.output_times)
+    assert [float(s.time) for s, _ in result.outputs] == list(setup.output_times)
+
+
+def test_overflow_is_reallocated_and_equals_ample_run():
+    setup = build("sod", resolution=64, smoothing="fixed", t_end=0.05)
+    ample = run(setup.model, setup.state, setup.params, output_times=setup.output_times)
+    # A search whose allocation gives far too small a window: every chunk overflows
+    # until the run re-allocates with growing head-room.
+    tiny = setup.model.search._replace(
+        allocate=lambda position, radius, grow=1.0: sorted_1d(
+            setup.model.box, capacity_multiplier=0.2 * grow).allocate(position, radius))
+    model = type(setup.model)(**{**setup.model.__dict__, "search": tiny})
+    small = run(model, setup.state, setup.params, output_times=setup.output_times)
+    assert small.reallocations >= 1
+    assert small.steps == ample.steps
+    # Same pairs, different padding width: sums over k may differ in the last bit only.
+    np.testing.assert_allclose(small.final_state.position, ample.final_state.position,
+                               rtol=0, atol=1e-14)
+    np.testing.assert_allclose(small.final_state.internal_energy,
+                               ample.final_state.internal_energy, rtol=1e-13)
+
+
+def test_chunk_does_not_recompile():
+    setup = build("sod", resolution=64, smoothing="fixed")
+    chunk = make_chunk(setup.model, 4)
+    nbrs = setup.model.allocate(setup.state)
+    target = jnp.asarray(0.01)
+    state, nbrs, *_ = chunk(setup.state, nbrs, setup.params, target)
+    n_compiles = chunk._cache_size()
+    chunk(state, nbrs, setup.params, jnp.asarray(0.02))
+    assert chunk._cache_size() == n_compiles == 1
+
+
+def test_non_finite_state_stops_with_particle_ids():
+    setup = build("sod", resolution=64, smoothing="fixed")
+    # Negative internal energy gives imaginary sound speed -> NaN pressure force.
+    u = setup.state.internal_energy.at[5].set(-1e3)
+    bad = setup.state.replace(internal_energy=u)
+    with pytest.raises(ValueError, match="internal_energy must be >= 0; particle IDs \\[5\\]"):
+        run(setup.model, bad, setup.params, output_times=[0.01])
+    v = setup.state.velocity.at[7, 0].set(jnp.inf)
+    with pytest.raises(ValueError, match="initial velocity is not finite .* IDs \\[7\\]"):
+        run(setup.model, setup.state.replace(velocity=v), setup.params, output_times=[0.01])
+    assert issubclass(NonFiniteError, FloatingPointError)
+
+
+def test_nan_mid_run_stops_with_step_time_field_and_ids():
+    from jaxsph.physics.term import Term, compose
+    from jaxsph.state import Rates
+
+    setup = build("sod", resolution=64, smoothing="fixed")
+
+    def poison(state, fields, pairs, params):
+        # A deliberately broken term: particle 3 gets NaN acceleration after t = 0.01.
+        bad = jnp.where((state.time > 0.01) & (jnp.arange(state.n) == 3), jnp.nan, 0.0)
+        return Rates(jnp.zeros_like(state.velocity) + bad[:, None],
+                     jnp.zeros_like(state.internal_energy), {})
+
+    model = type(setup.model)(**{**setup.model.__dict__,
+                                 "term": compose(setup.model.term, Term("poison", poison))})
+    written = []
+    with pytest.raises(NonFiniteError, match=r"step \d+, t = .*velocity of 1 particle\(s\) \(IDs 3\)"):
+        run(model, setup.state, setup.params, output_times=[0.005, 0.05],
+            on_output=lambda i, s, f: written.append(float(s.time)))
+    assert written == [0.005]  # the good snapshot was kept, nothing written from a bad state
