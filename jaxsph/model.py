@@ -27,7 +27,8 @@ class Model:
       fields_fn: density stage, (state, pairs, params) -> Fields.
       term: the composed physics term (see `physics.compose`).
       search: neighbour search.
-      radius_fn: state -> [] search radius; default kernel.support * max(h).
+      radius_fn: state -> [] search radius for the largest h; default kernel.support * max(h).
+        Searches with `variable_h` scale it per particle by h_i / max(h).
     """
 
     kernel: Kernel
@@ -52,12 +53,14 @@ class Model:
 
     def allocate(self, state) -> NeighbourList:
         """Host side: a neighbour list sized for `state`."""
-        return self.search.allocate(state.position, float(self.radius(state)))
+        return self.search.allocate_h(state.position, float(self.radius(state)),
+                                      state.smoothing_length)
 
 
 def evaluate(model: Model, state, nbrs: NeighbourList, params):
     """Rates of `state`: (Rates, Fields, dt_max [], updated NeighbourList)."""
-    nbrs = model.search.update(state.position, model.radius(state), nbrs)
+    nbrs = model.search.update_h(state.position, model.radius(state), nbrs,
+                                 state.smoothing_length)
     pairs = make_pairs(state.position, nbrs, model.displacement_fn)
     fields = model.fields_fn(state, pairs, params)
     rates = model.term.rates(state, fields, pairs, params)

@@ -36,7 +36,7 @@ def cell_list(box: Box, *, skin: float = 0.25, capacity_multiplier: float = 1.25
                          "use neighbours='sorted_1d' in 1D")
 
     def allocate(position, radius, *, grow: float = 1.0):
-        radius = float(radius)
+        radius = float(np.max(radius))  # one cutoff for all: the largest radius
         p = np.asarray(position)
         if box.periodic:
             lower = np.asarray(box.lower, float)
@@ -65,7 +65,7 @@ def cell_list(box: Box, *, skin: float = 0.25, capacity_multiplier: float = 1.25
         inner, lower_arr, side = nbrs.inner
         shifted = position - lower_arr
         inner = inner.update(shifted)
-        overflow = inner.did_buffer_overflow | (radius > nbrs.cutoff)
+        overflow = inner.did_buffer_overflow | (jnp.max(radius) > nbrs.cutoff)
         if not box.periodic:
             overflow = overflow | jnp.any((shifted < 0) | (shifted >= side))
         return nbrs.replace(idx=inner.idx, inner=(inner, lower_arr, side),

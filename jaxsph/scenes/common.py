@@ -15,6 +15,7 @@ from jaxsph.density import fixed_density
 from jaxsph.kernels import KERNEL_NAMES, get_kernel
 from jaxsph.model import Model
 from jaxsph.neighbours import get_search
+from jaxsph.physics.boundary import frozen
 from jaxsph.physics.hydro import hydro
 from jaxsph.physics.term import compose
 from jaxsph.physics.viscosity import monaghan_viscosity
@@ -74,22 +75,33 @@ def viscosity_on(config: dict) -> bool:
     return config["alpha"] > 0 or config["beta"] > 0
 
 
-def hydro_model(config: dict, box: Box, *, extra_terms=()) -> Model:
-    """Assemble density stage, terms and search from a resolved hydro config."""
+def hydro_model(config: dict, box: Box, *, extra_terms=(), frozen_mask=None) -> Model:
+    """Assemble density stage, terms and search from a resolved hydro config.
+
+    `frozen_mask` [n] (bool) marks boundary particles whose rates are zeroed
+    (physics.boundary.frozen)."""
     dim = len(box.lower)
     kernel = get_kernel(config["kernel"], dim)
     variable = config["smoothing"] == "variable"
     if variable:
         from jaxsph import smoothing
 
-        fields_fn = smoothing.variable_density(kernel, eta=config["eta"])
+        search = get_search(config["neighbours"], box)
+        # Searches with per-particle radii (variable_h) let h_i grow by the radius factor
+        # around its own value; the others cover the largest h for everyone.
+        fields_fn = smoothing.variable_density(kernel, eta=config["eta"],
+                                               per_particle_radius=search.variable_h)
         radius_fn = smoothing.variable_radius(kernel)
         terms = [hydro(kernel, symmetrise=True, grad_h=True)]
     else:
+        search = get_search(config["neighbours"], box)
         fields_fn, radius_fn = fixed_density(kernel), None
         terms = [hydro(kernel)]
     if viscosity_on(config):
         terms.append(monaghan_viscosity(kernel, symmetrise=variable))
     terms.extend(extra_terms)
-    return Model(kernel=kernel, box=box, fields_fn=fields_fn, term=compose(*terms),
-                 search=get_search(config["neighbours"], box), radius_fn=radius_fn)
+    term = compose(*terms)
+    if frozen_mask is not None:
+        term = frozen(term, frozen_mask)
+    return Model(kernel=kernel, box=box, fields_fn=fields_fn, term=term,
+                 search=search, radius_fn=radius_fn)

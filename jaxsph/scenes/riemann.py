@@ -1,10 +1,14 @@
 """The talk's 1D Riemann problems (SPEC table; gamma = 1.4, interface at x = 0).
 
-Boundaries: a periodic tube [-1, 1) with the left state on [-1, 0) and the right
-state on [0, 1). The second interface at x = +-1 launches its own waves, which do not
-reach |x| < 0.5 by the last output time of any problem (Sod: they reach |x| = 0.65;
-Problem 3: 0.66; Problem 2: ~0.7), so results are compared on |x| < 0.5 only.
-Periodicity keeps momentum and energy exactly conserved (no wall particles).
+Boundaries (`boundary`): the left state fills [-1, 0), the right state [0, 1), and
+- `periodic`: the tube is periodic; the second interface at x = +-1 launches its own
+  waves, which do not reach |x| < 0.5 by the last output time (Sod: they reach
+  |x| = 0.65; Problem 3: 0.66). Momentum and energy are conserved exactly.
+- `frozen`: a free tube whose end particles (a buffer 3 kernel supports wide) keep their
+  initial velocity and energy (physics.boundary.frozen). Problem 2 uses it by default:
+  periodically, its -2 / +2 streams would collide at x = +-1 in a strong shock whose
+  tiny time step (10x smaller) would set the cost of the whole run.
+Results are compared with the exact solution on |x| < 0.5 only.
 
 Set-ups (SPEC Test 2): `equal-mass` (default; spacing carries the density, the
 dense side has `resolution` particles per unit length) or `equal-spacing` (both sides
@@ -17,23 +21,26 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph.exact.riemann import RiemannState, sample
+from jaxsph.kernels import get_kernel
 from jaxsph.scenes.base import Parameter, Scene, Setup
 from jaxsph.scenes.common import float_dtype, hydro_model, hydro_params, hydro_parameters
 from jaxsph.space import Box
 from jaxsph.state import make_state
 
 BOX = Box(lower=(-1.0,), upper=(1.0,), periodic=True)
+FREE_BOX = Box(lower=(-1.0,), upper=(1.0,), periodic=False)
 REGION = (-0.5, 0.5)
 
-# name: (left rho, v, P), (right rho, v, P), output times, summary
+# name: (left rho, v, P), (right rho, v, P), output times, summary, default boundary
 PROBLEMS = {
     "sod": ((1.0, 0.0, 1.0), (0.125, 0.0, 0.1), (0.068, 0.14, 0.20),
-            "Problem 1, weak shock (Sod 1978)"),
+            "Problem 1, weak shock (Sod 1978)", "periodic"),
     "rarefaction": ((1.0, -2.0, 0.4), (1.0, 2.0, 0.4), (0.041, 0.079, 0.12),
-                    "Problem 2, fluid torn apart (double rarefaction, v = -2 / +2)"),
+                    "Problem 2, fluid torn apart (double rarefaction, v = -2 / +2)", "frozen"),
     "strong-shock": ((1.0, 0.0, 1000.0), (1.0, 0.0, 0.01), (0.0031, 0.0061, 0.0091),
-                     "Problem 3, strong shock (P = 1000 / 0.01)"),
+                     "Problem 3, strong shock (P = 1000 / 0.01)", "periodic"),
 }
+BUFFER_SUPPORTS = 3.0  # width of a frozen end buffer in kernel supports of its particles
 
 
 def _positions(rho_l, rho_r, resolution, setup):
@@ -66,13 +73,20 @@ def riemann_setup(name: str, left, right, times, config: dict) -> Setup:
     else:
         h = config["eta"] * spacing
     state = make_state(x, velocity, mass, u, h, dtype=dtype)
+    if config["boundary"] == "frozen":
+        support = get_kernel(config["kernel"], 1).support
+        depth = 1.0 - np.abs(x)  # distance from the tube end
+        frozen_mask = depth < BUFFER_SUPPORTS * support * h
+        box = FREE_BOX
+    else:
+        frozen_mask, box = None, BOX
     times = tuple(times) if config["t_end"] is None else _scaled_times(times, config["t_end"])
     left_state, right_state = RiemannState(*map(float, left)), RiemannState(*map(float, right))
 
     def exact(x_, t):
         return sample(jnp.asarray(x_), t, left=left_state, right=right_state, gamma=gamma)
 
-    return Setup(name=name, model=hydro_model(config, BOX), state=state,
+    return Setup(name=name, model=hydro_model(config, box, frozen_mask=frozen_mask), state=state,
                  params=hydro_params(config), output_times=times, exact=exact,
                  region=REGION, config=config)
 
@@ -83,8 +97,10 @@ def _scaled_times(times, t_end):
     return tuple(t * scale for t in times)
 
 
-def _parameters(default_resolution: int):
+def _parameters(default_resolution: int, boundary: str):
     return (
+        Parameter("boundary", boundary, str, "tube ends: periodic, or frozen buffer particles",
+                  choices=("periodic", "frozen")),
         Parameter("resolution", default_resolution, int,
                   "particles per unit length in the dense state", low=16, high=10**7),
         Parameter("setup", "equal-mass", str, "SPEC Test 2: equal-mass (b) or equal-spacing (a)",
@@ -95,13 +111,13 @@ def _parameters(default_resolution: int):
 
 
 def _make_scene(name: str) -> Scene:
-    left, right, times, summary = PROBLEMS[name]
+    left, right, times, summary, boundary = PROBLEMS[name]
 
     def builder(config):
         return riemann_setup(name, left, right, times, config)
 
     return Scene(name=name, summary=f"{summary}; outputs at t = {', '.join(map(str, times))}",
-                 parameters=_parameters(400), builder=builder)
+                 parameters=_parameters(400, boundary), builder=builder)
 
 
 SCENES = {name: _make_scene(name) for name in PROBLEMS}
