@@ -62,14 +62,19 @@ def test_strong_shock_problem_3():
     assert e["pressure"] / 460.894 < 2.5e-2  # relative to the star pressure
 
 
-@pytest.mark.parametrize("name", ["sod", "rarefaction", "strong-shock"])
-def test_viscosity_off_runs_and_is_worse(name):
+@pytest.mark.parametrize("name,smoothing", [("sod", "variable"), ("rarefaction", "variable"),
+                                            ("strong-shock", "fixed")])
+def test_viscosity_off_runs_and_is_worse(name, smoothing):
+    # Problem 3 without viscosity uses fixed h (the talk's version): with variable h the
+    # interpenetrating particles pair up, h falls to its floor and the run stops with a
+    # TimeStepError naming the particle (tests/test_extremes.py), instead of writing NaN.
     resolution = 200
-    off = errors(name, resolution, alpha=0.0, beta=0.0)
-    on = errors(name, resolution, alpha=1.0, beta=2.0)
+    off = errors(name, resolution, alpha=0.0, beta=0.0, smoothing=smoothing)
+    on = errors(name, resolution, alpha=1.0, beta=2.0, smoothing=smoothing)
     assert all(np.isfinite(v) for v in off.values())
     if name != "rarefaction":  # no shock in Problem 2: viscosity barely acts there
         assert off["velocity"] > on["velocity"]
+        assert off["density"] > on["density"]
 
 
 def test_equal_spacing_setup_test_2a():

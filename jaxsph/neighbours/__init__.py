@@ -1,4 +1,5 @@
-"""Neighbour searches: dense all-pairs, sorted window in 1D, jax-md cell lists in 2D/3D.
+"""Neighbour searches: dense all-pairs, sorted window in 1D, jax-md cell lists in 2D/3D,
+and a Morton block tree for strongly varying h in 2D/3D.
 
 `get_search(name, box)` builds one by name; see `base` for the contract.
 """
@@ -9,9 +10,10 @@ from jaxsph.neighbours.all_pairs import all_pairs
 from jaxsph.neighbours.base import NeighbourList, Search, make_pairs, max_displacement
 from jaxsph.neighbours.cells import cell_list
 from jaxsph.neighbours.sorted_1d import sorted_1d
+from jaxsph.neighbours.tree import tree
 from jaxsph.space import Box
 
-SEARCHES = {"all_pairs": all_pairs, "sorted_1d": sorted_1d, "cell_list": cell_list}
+SEARCHES = {"all_pairs": all_pairs, "sorted_1d": sorted_1d, "cell_list": cell_list, "tree": tree}
 
 
 def get_search(name: str, box: Box, **options) -> Search:
@@ -26,5 +28,15 @@ def get_search(name: str, box: Box, **options) -> Search:
     return SEARCHES[name](box, **options)
 
 
-__all__ = ["NeighbourList", "Search", "make_pairs", "max_displacement", "all_pairs",
-           "sorted_1d", "cell_list", "get_search", "SEARCHES"]
+__all__ = [
+    "SEARCHES",
+    "NeighbourList",
+    "Search",
+    "all_pairs",
+    "cell_list",
+    "get_search",
+    "make_pairs",
+    "max_displacement",
+    "sorted_1d",
+    "tree",
+]

@@ -4,6 +4,8 @@ A search is a `Search(kind, allocate, update)` of pure functions:
   nbrs = search.allocate(position, radius, grow=1.0) # host side: sizes capacities
   nbrs = search.update(position, radius, nbrs)      # jit-able: fixed shapes
 `radius` is the largest interaction radius the step needs (kernel support x max h).
+Searches for variable h (`variable_h=True`, e.g. `tree`) also take `smoothing_length=h`
+[n] and find exactly the pairs r < radius * max(h_i, h_j) / max(h) (plus skin).
 Overflow of any capacity, or a radius beyond what the list was built for, sets the
 sticky flag `nbrs.did_overflow`; the host then calls `allocate` again and redoes the
 chunk (never a silently truncated list); `grow` > 1 widens the head-room on retries. `make_pairs` turns a list into `Pairs`.
@@ -12,7 +14,8 @@ chunk (never a silently truncated list); `grow` > 1 widens the head-room on retr
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -39,7 +42,7 @@ class NeighbourList:
     cutoff: jax.Array
     inner: Any = None
 
-    def replace(self, **changes) -> "NeighbourList":
+    def replace(self, **changes) -> NeighbourList:
         return dataclasses.replace(self, **changes)
 
     @property
@@ -49,11 +52,31 @@ class NeighbourList:
 
 class Search(NamedTuple):
     """A neighbour search: `allocate(position, radius)` on the host, then
-    `update(position, radius, nbrs)` inside jit."""
+    `update(position, radius, nbrs)` inside jit.
+
+    A search with `variable_h=True` (the tree) also takes `smoothing_length=` [n] in both
+    calls and then uses per-particle radii R_i = radius * h_i / max(h); it finds every
+    pair with r < max(R_i, R_j). Call it through `allocate_h` / `update_h`, which pass h
+    only to searches that use it (the others use the uniform `radius`, a superset).
+    """
 
     kind: str
     allocate: Callable[..., NeighbourList]
     update: Callable[..., NeighbourList]
+    variable_h: bool = False
+
+    def allocate_h(self, position, radius, smoothing_length=None, *,
+                   grow: float = 1.0) -> NeighbourList:
+        """Host: `allocate`, passing `smoothing_length` [n] when the search uses it."""
+        if self.variable_h and smoothing_length is not None:
+            return self.allocate(position, radius, grow=grow, smoothing_length=smoothing_length)
+        return self.allocate(position, radius, grow=grow)
+
+    def update_h(self, position, radius, nbrs, smoothing_length=None) -> NeighbourList:
+        """jit-able: `update`, passing `smoothing_length` [n] when the search uses it."""
+        if self.variable_h and smoothing_length is not None:
+            return self.update(position, radius, nbrs, smoothing_length=smoothing_length)
+        return self.update(position, radius, nbrs)
 
 
 def max_displacement(displacement_fn, position, reference):

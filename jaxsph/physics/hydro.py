@@ -3,9 +3,18 @@
     dv_i/dt = - sum_j m_j (P_i/rho_i^2 + P_j/rho_j^2) grad_i W_ij
     du_i/dt = (P_i/rho_i^2) sum_j m_j (v_i - v_j) . grad_i W_ij
 
-Pairwise antisymmetric, so linear momentum is conserved to round-off. The time-step
-limit is the Courant condition dt = C_CFL min_i h_i / c_i (params["timestep"]["cfl"]);
-the viscous signal velocity is added by the viscosity term when it is present.
+or, with `grad_h=True`, the grad-h form for variable h (SPEC; Springel & Hernquist 2002
+eqs. 7, 9 in energy form; Price 2012 eqs. 34-35), W_ij(h) = W(|r_i - r_j|, h):
+
+    dv_i/dt = - sum_j m_j [P_i/(Omega_i rho_i^2) grad_i W_ij(h_i) + P_j/(Omega_j rho_j^2) grad_i W_ij(h_j)]
+    du_i/dt = P_i/(Omega_i rho_i^2) sum_j m_j (v_i - v_j) . grad_i W_ij(h_i)
+
+Both are pairwise antisymmetric, so linear momentum is conserved to round-off. With
+grad-h, du_i/dt = (P_i/rho_i^2) d rho_i/dt of the summed density at the solved h
+(Price 2012 eq. 31), so u stays on its adiabat. The time-step limit is the Courant
+condition dt = C_CFL min_i h_i / (c_i + max_j max(-v_ij . r_ij / |r_ij|, 0))
+(params["timestep"]["cfl"]): SPEC's C_CFL h / c plus the fastest approach speed of a
+neighbour; the viscous signal velocity is added by the viscosity term when present.
 """
 
 from __future__ import annotations
@@ -18,13 +27,20 @@ from jaxsph.physics.term import Term
 from jaxsph.state import Rates
 
 
-def hydro(kernel: Kernel, *, symmetrise: bool = False) -> Term:
+def hydro(kernel: Kernel, *, symmetrise: bool = False, grad_h: bool = False) -> Term:
     """The hydrodynamic term.
 
     Args:
       kernel: smoothing kernel.
-      symmetrise: average grad W(h_i), grad W(h_j) (needed when h varies across pairs).
+      symmetrise: average grad W(h_i), grad W(h_j) (variable h without grad-h terms).
+        Has no effect with `grad_h`, which pairs each pressure with its own h.
+      grad_h: the grad-h (Omega) form; needs fields.omega from a variable-h density
+        stage (`jaxsph.smoothing.variable_density`). With Omega = 1 and one h for all it
+        equals the default form.
     """
+    if not isinstance(symmetrise, bool) or not isinstance(grad_h, bool):
+        raise ValueError(f"hydro: symmetrise and grad_h must be bools, got "  # noqa: TRY004
+                         f"symmetrise={symmetrise!r}, grad_h={grad_h!r}")
 
     def rates(state, fields, pairs, params):
         grad_w = symmetric_grad_w(kernel, pairs, fields.smoothing_length, symmetrise)
@@ -36,8 +52,29 @@ def hydro(kernel: Kernel, *, symmetrise: bool = False) -> Term:
         du = p_rho2 * jnp.sum(m_j * jnp.sum(v_ij * grad_w, axis=-1), axis=1)
         return Rates(acc, du, {})
 
-    def max_dt(state, fields, pairs, params):
-        c = jnp.maximum(fields.sound_speed, jnp.finfo(fields.sound_speed.dtype).tiny)
-        return params["timestep"]["cfl"] * jnp.min(fields.smoothing_length / c)
+    def rates_grad_h(state, fields, pairs, params):
+        h = fields.smoothing_length
+        grad_i = symmetric_grad_w(kernel, pairs, h, False)             # grad W_ij(h_i)
+        grad_j = jnp.where(pairs.mask[..., None],
+                           kernel.grad_w(pairs.dx, pairs.r, h[pairs.j]), 0.0)  # grad W_ij(h_j)
+        a = fields.pressure / (fields.omega * fields.density**2)
+        m_j = jnp.where(pairs.mask, state.mass[pairs.j], 0.0)
+        a_i, a_j = a[:, None, None], a[pairs.j][..., None]
+        acc = -jnp.sum(m_j[..., None] * (a_i * grad_i + a_j * grad_j), axis=1)
+        v_ij = relative_velocity(state.velocity, pairs)
+        du = a * jnp.sum(m_j * jnp.sum(v_ij * grad_i, axis=-1), axis=1)
+        return Rates(acc, du, {})
 
-    return Term("hydro", rates, max_dt)
+    def max_dt(state, fields, pairs, params):
+        # Courant condition with the pairwise approach speed added to c_i: without it an
+        # inviscid run (alpha = beta = 0) lets particles cross within one step where a cold
+        # gas is hit by a fast flow (Problem 3: c = 0.12 against v ~ 20).
+        v_ij = relative_velocity(state.velocity, pairs)
+        safe_r = jnp.where(pairs.mask & (pairs.r > 0), pairs.r, 1.0)
+        w_ij = jnp.where(pairs.mask, jnp.sum(v_ij * pairs.dx, axis=-1) / safe_r, 0.0)
+        approach = jnp.max(jnp.maximum(-w_ij, 0.0), axis=1)
+        signal = jnp.maximum(fields.sound_speed + approach,
+                             jnp.finfo(fields.sound_speed.dtype).tiny)
+        return params["timestep"]["cfl"] * jnp.min(fields.smoothing_length / signal)
+
+    return Term("hydro", rates_grad_h if grad_h else rates, max_dt)

@@ -75,11 +75,19 @@ def viscosity_on(config: dict) -> bool:
     return config["alpha"] > 0 or config["beta"] > 0
 
 
-def hydro_model(config: dict, box: Box, *, extra_terms=(), frozen_mask=None) -> Model:
+H_FLOOR_RATIO = 0.05
+
+
+def hydro_model(config: dict, box: Box, *, extra_terms=(), frozen_mask=None,
+                initial_h=None) -> Model:
     """Assemble density stage, terms and search from a resolved hydro config.
 
     `frozen_mask` [n] (bool) marks boundary particles whose rates are zeroed
-    (physics.boundary.frozen)."""
+    (physics.boundary.frozen). With variable h, `initial_h` [n] sets the floor
+    h >= H_FLOOR_RATIO * min(initial_h): 20x below the smallest initial h, far below
+    what an adiabatic shock (compression <= (gamma+1)/(gamma-1)) reaches, it only acts
+    where particles coincide (inviscid interpenetration), where rho h^d = m eta^d has no
+    root in 1D."""
     dim = len(box.lower)
     kernel = get_kernel(config["kernel"], dim)
     variable = config["smoothing"] == "variable"
@@ -89,10 +97,12 @@ def hydro_model(config: dict, box: Box, *, extra_terms=(), frozen_mask=None) -> 
         search = get_search(config["neighbours"], box)
         # Searches with per-particle radii (variable_h) let h_i grow by the radius factor
         # around its own value; the others cover the largest h for everyone.
+        h_min = None if initial_h is None else H_FLOOR_RATIO * float(min(initial_h))
         fields_fn = smoothing.variable_density(kernel, eta=config["eta"],
-                                               per_particle_radius=search.variable_h)
+                                               per_particle_radius=search.variable_h,
+                                               h_min=h_min)
         radius_fn = smoothing.variable_radius(kernel)
-        terms = [hydro(kernel, symmetrise=True, grad_h=True)]
+        terms = [hydro(kernel, grad_h=True)]
     else:
         search = get_search(config["neighbours"], box)
         fields_fn, radius_fn = fixed_density(kernel), None

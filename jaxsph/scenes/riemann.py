@@ -86,7 +86,8 @@ def riemann_setup(name: str, left, right, times, config: dict) -> Setup:
     def exact(x_, t):
         return sample(jnp.asarray(x_), t, left=left_state, right=right_state, gamma=gamma)
 
-    return Setup(name=name, model=hydro_model(config, box, frozen_mask=frozen_mask), state=state,
+    return Setup(name=name, model=hydro_model(config, box, frozen_mask=frozen_mask,
+                                                   initial_h=h), state=state,
                  params=hydro_params(config), output_times=times, exact=exact,
                  region=REGION, config=config)
 

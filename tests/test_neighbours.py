@@ -1,0 +1,262 @@
+"""Every neighbour search against brute force (SWIFT test27cells style).
+
+The contract: after filtering a list's candidates with the pair criterion
+r_ij < max(R_i, R_j) (R_i = radius, or radius * h_i / max(h) for a variable-h search),
+the set of pairs equals the brute-force set exactly, rows hold no duplicates and are
+padded with n; a capacity that is too small sets the sticky `did_overflow` and a
+re-allocation then gives the exact set again.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph.neighbours import SEARCHES, Search, all_pairs, cell_list, get_search, sorted_1d, tree
+from jaxsph.space import Box
+
+
+def _displacements(x, box):
+    d = x[:, None, :] - x[None, :, :]
+    if box is not None and box.periodic:
+        length = np.asarray(box.length)
+        d = d - length * np.round(d / length)
+    return np.sqrt(np.sum(d * d, axis=-1))
+
+
+def brute_pairs(x, reach, box):
+    """Set of (i, j), i != j, with r_ij < max(R_i, R_j); reach [n]."""
+    x = np.asarray(x, np.float64)
+    r = _displacements(x, box)
+    m = r < np.maximum(reach[:, None], reach[None, :])
+    np.fill_diagonal(m, False)
+    i, j = np.nonzero(m)
+    return set(zip(i.tolist(), j.tolist()))
+
+
+def list_pairs(idx, x, reach, box):
+    """Pairs of a list that satisfy the criterion; checks padding and duplicates."""
+    idx = np.asarray(idx)
+    n = x.shape[0]
+    assert idx.min() >= 0 and idx.max() <= n, "indices must lie in [0, n] (n = padding)"
+    s = np.sort(idx, axis=1)
+    assert not np.any((s[:, 1:] == s[:, :-1]) & (s[:, 1:] < n)), "a row holds a duplicate"
+    r = _displacements(np.asarray(x, np.float64), box)
+    i = np.repeat(np.arange(n), idx.shape[1])
+    j = idx.ravel()
+    real = (j < n) & (j != i)
+    i, j = i[real], j[real]
+    ok = r[i, j] < np.maximum(reach[i], reach[j])
+    return set(zip(i[ok].tolist(), j[ok].tolist()))
+
+
+def uniform(n, dim, seed=0, side=1.0):
+    return np.random.default_rng(seed).uniform(0.0, side, (n, dim))
+
+
+def evrard_like(n, dim=3, seed=1):
+    """Positions with rho ~ 1/r in a unit ball (M(<r) ~ r^2 in 3D, r in 2D), h = 1.2 (m/rho)^(1/d)."""
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(size=n)
+    r = u ** 0.5 if dim == 3 else u
+    direction = rng.normal(size=(n, dim))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    x = r[:, None] * direction
+    rho = 1.0 / (2 * np.pi * np.maximum(r, 1e-4))
+    h = 1.2 * (1.0 / n / rho) ** (1.0 / dim)
+    return x, h
+
+
+# --- uniform-radius searches -------------------------------------------------------
+
+def test_all_pairs_matches_brute_force():
+    x = uniform(300, 2)
+    radius = 0.1
+    nbrs = all_pairs().allocate(jnp.asarray(x), radius)
+    reach = np.full(300, radius)
+    assert list_pairs(nbrs.idx, x, reach, None) == brute_pairs(x, reach, None)
+
+
+@pytest.mark.parametrize("periodic", [True, False])
+def test_sorted_1d_matches_brute_force(periodic):
+    box = Box((-1.0,), (1.0,), periodic)
+    x = np.sort(np.random.default_rng(2).uniform(-1, 1, (800, 1)), axis=0)
+    radius = 0.02
+    search = sorted_1d(box)
+    nbrs = search.allocate(jnp.asarray(x), radius)
+    reach = np.full(800, radius)
+    assert not bool(nbrs.did_overflow)
+    assert list_pairs(nbrs.idx, x, reach, box) == brute_pairs(x, reach, box)
+    # a moved state through the jitted update (rebuilt or reused) is still exact
+    moved = x + np.random.default_rng(3).normal(0, 0.004, x.shape)
+    if periodic:
+        moved = -1 + np.mod(moved + 1, 2.0)
+    new = jax.jit(search.update)(jnp.asarray(moved), radius, nbrs)
+    assert not bool(new.did_overflow)
+    assert list_pairs(new.idx, moved, reach, box) == brute_pairs(moved, reach, box)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_cell_list_periodic_matches_brute_force(dim):
+    box = Box((0.0,) * dim, (1.0,) * dim, True)
+    n = 600
+    x = uniform(n, dim, seed=dim)
+    radius = 0.12 if dim == 3 else 0.06
+    nbrs = cell_list(box).allocate(jnp.asarray(x), radius)
+    reach = np.full(n, radius)
+    assert not bool(nbrs.did_overflow)
+    assert list_pairs(nbrs.idx, x, reach, box) == brute_pairs(x, reach, box)
+
+
+# --- the tree: variable h ----------------------------------------------------------
+
+@pytest.mark.parametrize("dim,periodic,profile", [
+    (3, False, "evrard"), (3, True, "uniform"), (2, False, "evrard"), (2, True, "uniform")])
+def test_tree_matches_brute_force(dim, periodic, profile):
+    n = 1200 if dim == 3 else 800
+    if profile == "evrard":
+        x, h = evrard_like(n, dim)
+        box = Box((-1.0,) * dim, (1.0,) * dim, False)
+    else:
+        x = uniform(n, dim, seed=4)
+        # h spread of 10x, both gather (r < 2 h_i) and scatter (r < 2 h_j) partners matter
+        h = np.exp(np.random.default_rng(5).uniform(np.log(0.01), np.log(0.1), n)) * (
+            0.6 if dim == 3 else 0.4)
+        box = Box((0.0,) * dim, (1.0,) * dim, True)
+    radius = 2.0 * h.max()
+    search = tree(box)
+    nbrs = search.allocate(jnp.asarray(x), radius, smoothing_length=jnp.asarray(h))
+    reach = 2.0 * h
+    assert not bool(nbrs.did_overflow)
+    want = brute_pairs(x, reach, box)
+    assert list_pairs(nbrs.idx, x, reach, box) == want
+    if profile == "evrard":
+        # the initial 1/r sphere has h ~ r^(1/3): h_max / h_min ~ N^(1/6), 2.8 here; the
+        # 50x contrast of a collapsed core is test_tree_strong_h_contrast_...
+        assert h.max() / h.min() > 2.5
+    # Near O(N k): the width is a small multiple of the largest true partner count
+    # (skin 1.2^3 x head-room 1.25 = 2.2 times the largest count)
+    assert nbrs.idx.shape[1] <= 3.0 * max(np.bincount([i for i, _ in want], minlength=n))
+    # reused (skin) and rebuilt states through the jitted update stay exact
+    update = jax.jit(lambda p, nb: search.update(p, radius, nb, smoothing_length=jnp.asarray(h)))
+    rng = np.random.default_rng(6)
+    for scale in (0.02, 0.3):
+        moved = x + rng.normal(0, scale, x.shape) * h[:, None]
+        if periodic:
+            moved = np.mod(moved, 1.0)
+        new = update(jnp.asarray(moved), nbrs)
+        assert not bool(new.did_overflow)
+        assert list_pairs(new.idx, moved, reach, box) == brute_pairs(moved, reach, box)
+
+
+def test_tree_strong_h_contrast_finds_scatter_partners():
+    """h over 50x: a small-h particle next to a large-h one is its partner (r < 2 h_j)."""
+    box = Box((0.0,) * 3, (1.0,) * 3, False)
+    x = uniform(1200, 3, seed=7)
+    h = 0.004 + 0.2 * x[:, 0] ** 3     # 0.004 .. 0.204
+    search = tree(box)
+    nbrs = search.allocate(jnp.asarray(x), 2 * h.max(), smoothing_length=jnp.asarray(h))
+    want = brute_pairs(x, 2 * h, box)
+    assert h.max() / h.min() > 50
+    assert list_pairs(nbrs.idx, x, 2 * h, box) == want
+
+
+def test_tree_float32_matches_brute_force_away_from_the_boundary():
+    box = Box((0.0,) * 3, (1.0,) * 3, True)
+    x = uniform(800, 3, seed=8)
+    h = np.full(800, 0.06)
+    search = tree(box)
+    nbrs = search.allocate(jnp.asarray(x, jnp.float32), 0.12,
+                           smoothing_length=jnp.asarray(h, jnp.float32))
+    assert nbrs.reference_position.dtype == jnp.float32
+    # float32 rounding may flip pairs within ~1e-6 of r = R; compare the rest exactly
+    r = _displacements(x, box)
+    near = np.abs(r - 0.12) < 1e-5
+    got = {p for p in list_pairs(nbrs.idx, x, 2 * h, box) if not near[p]}
+    want = {p for p in brute_pairs(x, 2 * h, box) if not near[p]}
+    assert got == want
+
+
+# --- overflow: flagged, sticky, fixed by re-allocation ------------------------------
+
+def test_tree_overflow_is_flagged_and_reallocation_is_exact():
+    box = Box((0.0,) * 3, (1.0,) * 3, True)
+    n = 800
+    x = uniform(n, 3, seed=9)
+    h = np.full(n, 0.05)
+    search = tree(box)
+    nbrs = search.allocate(jnp.asarray(x), 0.1, smoothing_length=jnp.asarray(h))
+    update = jax.jit(search.update)
+    # h doubles: the fixed capacities (k and the tree's pair buffers) are far too small
+    big = update(jnp.asarray(x), 0.2, nbrs, smoothing_length=jnp.asarray(2 * h))
+    assert bool(big.did_overflow)
+    # sticky: going back to the small h does not clear the flag
+    back = update(jnp.asarray(x), 0.1, big, smoothing_length=jnp.asarray(h))
+    assert bool(back.did_overflow)
+    again = search.allocate(jnp.asarray(x), 0.2, smoothing_length=jnp.asarray(2 * h))
+    assert not bool(again.did_overflow)
+    reach = np.full(n, 0.2)
+    assert list_pairs(again.idx, x, reach, box) == brute_pairs(x, reach, box)
+
+
+def test_sorted_1d_overflow_is_flagged():
+    box = Box((-1.0,), (1.0,), True)
+    x = np.linspace(-1, 1, 400, endpoint=False)[:, None]
+    search = sorted_1d(box)
+    nbrs = search.allocate(jnp.asarray(x), 0.02)
+    grown = jax.jit(search.update)(jnp.asarray(x), 0.08, nbrs)
+    assert bool(grown.did_overflow)
+    again = search.allocate(jnp.asarray(x), 0.08)
+    reach = np.full(400, 0.08)
+    assert not bool(again.did_overflow)
+    assert list_pairs(again.idx, x, reach, box) == brute_pairs(x, reach, box)
+
+
+def test_cell_list_overflow_is_flagged():
+    box = Box((0.0,) * 2, (1.0,) * 2, True)
+    x = uniform(400, 2, seed=10)
+    search = cell_list(box)
+    nbrs = search.allocate(jnp.asarray(x), 0.05)
+    grown = jax.jit(search.update)(jnp.asarray(x), 0.1, nbrs)
+    assert bool(grown.did_overflow)
+    again = search.allocate(jnp.asarray(x), 0.1)
+    reach = np.full(400, 0.1)
+    assert list_pairs(again.idx, x, reach, box) == brute_pairs(x, reach, box)
+
+
+# --- contract and bad input ---------------------------------------------------------
+
+def test_update_h_passes_smoothing_length_only_to_variable_h_searches():
+    box = Box((0.0,) * 2, (1.0,) * 2, True)
+    x = jnp.asarray(uniform(300, 2, seed=11))
+    h = jnp.full(300, 0.03)
+    assert tree(box).variable_h and not cell_list(box).variable_h
+    assert "tree" in SEARCHES and get_search("tree", box).kind == "tree"
+    cells = cell_list(box)
+    nbrs = cells.allocate_h(x, 0.06, h)           # must not pass h to jax-md
+    nbrs = cells.update_h(x, 0.06, nbrs, h)
+    assert not bool(nbrs.did_overflow)
+    legacy = Search("legacy", all_pairs().allocate, all_pairs().update)
+    assert not legacy.variable_h
+    legacy.update_h(x, 0.06, legacy.allocate_h(x, 0.06, h), h)
+
+
+def test_tree_bad_input_messages():
+    with pytest.raises(ValueError, match="tree needs dim 2 or 3"):
+        tree(Box((0.0,), (1.0,), True))
+    with pytest.raises(ValueError, match="block_size must be a power of two"):
+        tree(Box((0.0,) * 2, (1.0,) * 2, True), block_size=12)
+    with pytest.raises(ValueError, match="skin must be >= 0"):
+        tree(Box((0.0,) * 2, (1.0,) * 2, True), skin=-0.1)
+    search = tree(Box((0.0,) * 2, (1.0,) * 2, True))
+    x = jnp.asarray(uniform(50, 2))
+    with pytest.raises(ValueError, match=r"smoothing_length must have shape \[50\]"):
+        search.allocate(x, 0.1, smoothing_length=jnp.ones(49))
+    with pytest.raises(ValueError, match=r"position must have shape \[n, 2\]"):
+        search.allocate(jnp.ones((50, 3)), 0.1)
+    with pytest.raises(ValueError, match="exceeds half the periodic box"):
+        search.allocate(x, 0.45)
+    with pytest.raises(ValueError, match="radius must be > 0"):
+        search.allocate(x, 0.0)
+    with pytest.raises(ValueError, match="unknown neighbour search 'kd'.*tree"):
+        get_search("kd", Box((0.0,) * 2, (1.0,) * 2, True))
