@@ -108,6 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument("--no-plot", action="store_true")
     p_run.add_argument("--progress", action="store_true", help="show a progress bar")
     p_run.set_defaults(func=cmd_run)
+    from jaxsph.tune import main_tune, tune_parser
+
+    p_tune = sub.add_parser("tune", help="fit viscosity (alpha, beta) jointly to the exact "
+                                         "Riemann profiles of Problems 1-3")
+    tune_parser(p_tune)
+    p_tune.set_defaults(func=lambda args: main_tune(args=args))
     return parser
 
 
