@@ -71,6 +71,7 @@ def cmd_run(args) -> int:
     start = time.perf_counter()
     result = simulate.run(setup.model, setup.state, setup.params,
                           output_times=setup.output_times, on_output=on_output,
+                          integrator=setup.config.get("integrator", "rk2"),
                           progress=args.progress)
     wall = time.perf_counter() - start
     print(f"{setup.name}: {setup.state.n} particles, {result.steps} steps, "

@@ -1,4 +1,4 @@
-"""Time integrators: `step_fn = rk2(evaluate_fn, shift_fn)`.
+"""Time integrators: `step_fn = rk2(evaluate_fn, shift_fn)` or `leapfrog(evaluate_fn, shift_fn)`.
 
 step_fn(state, nbrs, params, t_target) -> (state, nbrs, StepInfo). The step is the
 largest dt the physics allows (min of every term's max_dt), shortened so that
@@ -59,7 +59,52 @@ def rk2(evaluate_fn, shift_fn):
     return step
 
 
-INTEGRATORS = {"rk2": rk2}
+def leapfrog(evaluate_fn, shift_fn):
+    """Leapfrog kick-drift-kick (velocity Verlet; GADGET-2, SWIFT), second order:
+
+        v_{1/2} = v_n + dt/2 a_n,  u_{1/2} = u_n + dt/2 (du/dt)_n     (kick)
+        x_{n+1} = x_n + dt v_{1/2}                                    (drift)
+        a_{n+1} = a(x_{n+1}, v~_{n+1}, u~_{n+1}) with the predicted v~ = v_n + dt a_n,
+                  u~ = u_n + dt (du/dt)_n (the velocity-dependent viscosity needs a v there)
+        v_{n+1} = v_{1/2} + dt/2 a_{n+1},  u_{n+1} likewise           (kick)
+
+    Extra fields (e.g. a switch's alpha) are kicked like u. Symplectic and time-reversible
+    for conservative forces at fixed dt; second order with dissipation.
+
+    Cost: two rate evaluations per step, like `rk2`. GADGET/SWIFT need one, because they
+    reuse a_{n+1} as the next step's first kick; that needs the previous rates in the scan
+    carry, which the step interface (state, nbrs, params, t_target) does not hold, so here
+    the step re-evaluates a_n at its start (which also gives the current dt_max; with the
+    reuse, a_n would be taken at the predicted v~ rather than at v_n).
+
+    Args:
+      evaluate_fn: (state, nbrs, params) -> (Rates, Fields, dt_max, nbrs).
+      shift_fn: (r [dim], dr [dim]) -> r + dr in the box.
+    """
+
+    def kick(base, rates, dt):
+        extra = {k: v + dt * rates.extra[k] for k, v in base.extra.items()} if base.extra else {}
+        return base.replace(velocity=base.velocity + dt * rates.acceleration,
+                            internal_energy=base.internal_energy + dt * rates.energy_rate,
+                            extra=extra)
+
+    def step(state, nbrs, params, t_target):
+        rates, fields, dt_max, nbrs = evaluate_fn(state, nbrs, params)
+        dt, hits = clip_step(dt_max, state.time, t_target)
+        half = kick(state, rates, 0.5 * dt)
+        position = jax.vmap(shift_fn)(state.position, dt * half.velocity)
+        predicted = kick(state, rates, dt).replace(
+            position=position, smoothing_length=fields.smoothing_length,
+            time=jnp.where(hits, t_target, state.time + dt))
+        rates, fields, _, nbrs = evaluate_fn(predicted, nbrs, params)
+        new = kick(half, rates, 0.5 * dt).replace(
+            position=position, smoothing_length=fields.smoothing_length, time=predicted.time)
+        return new, nbrs, StepInfo(dt=dt, dt_max=dt_max)
+
+    return step
+
+
+INTEGRATORS = {"rk2": rk2, "leapfrog": leapfrog}
 
 
 def get_integrator(name: str):

@@ -136,18 +136,14 @@ def test_finite_gradients_through_padded_slots():
     assert _all_finite(_rates_gradient(model, state, nbrs, params))
 
 
-@pytest.mark.xfail(strict=False, reason="physics/viscosity.py mu_ij divides by r^2 + eps h^2, "
-                   "which is 0 on self/padded slots at epsilon = 0 (0/0 in the unselected "
-                   "where branch); double-where fix given in the issue-5 report")
+# mu_ij at epsilon = 0: 0/0 on self/padded slots, guarded by a double-where.
 def test_finite_gradients_at_zero_epsilon(tiny):
     setup, state, nbrs = tiny
     params = with_viscosity(setup.params, epsilon=0.0)
     assert _all_finite(_rates_gradient(setup.model, state, nbrs, params))
 
 
-@pytest.mark.xfail(strict=False, reason="physics max_dt divides h by max(c, tiny): at P = 0 the "
-                   "cotangent of jnp.min is 0 * (h / tiny^2 = inf) = NaN; double-where fix "
-                   "given in the issue-5 report")
+# max_dt at P = 0: no signal speed gives no limit (double-where), finite gradient.
 def test_finite_gradients_at_zero_pressure(tiny):
     setup, state, nbrs = tiny
     # a cold, static patch: zero sound speed and zero approach speed, no signal at all

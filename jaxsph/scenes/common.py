@@ -14,11 +14,14 @@ import jax.numpy as jnp
 from jaxsph.density import fixed_density
 from jaxsph.kernels import KERNEL_NAMES, get_kernel
 from jaxsph.model import Model
+from jaxsph.integrate import INTEGRATORS
 from jaxsph.neighbours import get_search
 from jaxsph.physics.boundary import frozen
+from jaxsph.physics.conductivity import conductivity
 from jaxsph.physics.hydro import hydro
+from jaxsph.physics.switches import SWITCH_NAMES, get_switch, init_extra, switch_params
 from jaxsph.physics.term import compose
-from jaxsph.physics.viscosity import monaghan_viscosity
+from jaxsph.physics.viscosity import VISCOSITY_FORMS, get_viscosity
 from jaxsph.scenes.base import Parameter
 from jaxsph.space import Box
 
@@ -27,6 +30,7 @@ DTYPES = ("float64", "float32")
 
 
 def hydro_parameters(*, gamma: float, smoothing: str = "variable", eta: float = 1.2,
+                     switch: str = "none",
                      searches=("auto", "all_pairs", "sorted_1d", "cell_list")) -> tuple:
     """The common hydro parameters with scene-specific defaults."""
     return (
@@ -41,6 +45,19 @@ def hydro_parameters(*, gamma: float, smoothing: str = "variable", eta: float = 
                   low=0.0),
         Parameter("beta", 2.0, float, "Monaghan viscosity beta", low=0.0),
         Parameter("epsilon", 0.01, float, "viscosity epsilon in mu_ij", low=0.0, low_open=True),
+        Parameter("viscosity", "monaghan", str,
+                  "monaghan: mu_ij form (SPEC, Monaghan 1992); signal: v_sig form (Monaghan 1997)",
+                  choices=VISCOSITY_FORMS),
+        Parameter("switch", switch, str,
+                  "viscosity switch (alpha is then alpha_max): none, balsara (1995), "
+                  "morris-monaghan (1997), cullen-dehnen (2010, simplified)", choices=SWITCH_NAMES),
+        Parameter("alpha_min", 0.1, float, "floor of the time-dependent alpha", low=0.0),
+        Parameter("decay", 0.1, float, "l in the switch decay time tau = h / (l c)",
+                  low=0.0, high=1.0, low_open=True),
+        Parameter("alpha_u", 0.0, float,
+                  "Price (2008) artificial conductivity alpha_u (0: term off)", low=0.0),
+        Parameter("integrator", "rk2", str, "time integrator: rk2 (SPEC) or leapfrog (KDK)",
+                  choices=tuple(INTEGRATORS)),
         Parameter("cfl", 0.3, float, "Courant number C_CFL", low=0.0, high=1.0, low_open=True),
         Parameter("neighbours", "auto", str, "neighbour search", choices=tuple(searches)),
         Parameter("dtype", "float64", str, "floating-point precision", choices=DTYPES),
@@ -68,11 +85,26 @@ def hydro_params(config: dict) -> dict:
     if viscosity_on(config):
         params["viscosity"] = {"alpha": f(config["alpha"]), "beta": f(config["beta"]),
                                "epsilon": f(config["epsilon"])}
+        if config["switch"] in ("morris-monaghan", "cullen-dehnen"):
+            params["viscosity"].update(
+                {k: f(v) for k, v in switch_params(alpha_min=config["alpha_min"],
+                                                   decay=config["decay"]).items()})
+    if config["alpha_u"] > 0:
+        params["conductivity"] = {"alpha_u": f(config["alpha_u"])}
     return params
 
 
 def viscosity_on(config: dict) -> bool:
     return config["alpha"] > 0 or config["beta"] > 0
+
+
+def hydro_state(config: dict, state):
+    """`state` with the evolved fields the configured terms need (the time-dependent
+    switches' State.extra["alpha"], started at alpha_max = config["alpha"])."""
+    if not viscosity_on(config):
+        return state
+    kernel = get_kernel(config["kernel"], state.dim)
+    return init_extra(get_switch(config["switch"], kernel), state, config["alpha"])
 
 
 H_FLOOR_RATIO = 0.05
@@ -108,7 +140,13 @@ def hydro_model(config: dict, box: Box, *, extra_terms=(), frozen_mask=None,
         fields_fn, radius_fn = fixed_density(kernel), None
         terms = [hydro(kernel)]
     if viscosity_on(config):
-        terms.append(monaghan_viscosity(kernel, symmetrise=variable))
+        switch = get_switch(config["switch"], kernel)
+        terms.append(get_viscosity(config["viscosity"], kernel, symmetrise=variable,
+                                   switch=switch))
+        if switch is not None and switch.term is not None:
+            terms.append(switch.term)
+    if config["alpha_u"] > 0:
+        terms.append(conductivity(kernel))
     terms.extend(extra_terms)
     term = compose(*terms)
     if frozen_mask is not None:

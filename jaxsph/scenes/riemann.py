@@ -23,7 +23,8 @@ import numpy as np
 from jaxsph.exact.riemann import RiemannState, sample
 from jaxsph.kernels import get_kernel
 from jaxsph.scenes.base import Parameter, Scene, Setup
-from jaxsph.scenes.common import float_dtype, hydro_model, hydro_params, hydro_parameters
+from jaxsph.scenes.common import (float_dtype, hydro_model, hydro_params, hydro_parameters,
+                                  hydro_state)
 from jaxsph.space import Box
 from jaxsph.state import make_state
 
@@ -72,7 +73,7 @@ def riemann_setup(name: str, left, right, times, config: dict) -> Setup:
         h = np.full_like(x, config["eta"] * spacing.max())  # the sparse side needs neighbours
     else:
         h = config["eta"] * spacing
-    state = make_state(x, velocity, mass, u, h, dtype=dtype)
+    state = hydro_state(config, make_state(x, velocity, mass, u, h, dtype=dtype))
     if config["boundary"] == "frozen":
         support = get_kernel(config["kernel"], 1).support
         depth = 1.0 - np.abs(x)  # distance from the tube end

@@ -1,0 +1,203 @@
+"""Viscosity switches: per-particle factors s_i in [0, 1] that scale Pi_ij by s_ij = (s_i + s_j)/2.
+
+`get_switch(name, kernel)` -> `Switch(name, factor, term, extra_fields)`; "none" gives None.
+- balsara (Balsara 1995 eq. 19): s_i = |div v|_i / (|div v|_i + |curl v|_i + 1e-4 c_i / h_i).
+  In 1D curl v = 0, so s_i -> 1 wherever div v != 0: the limiter only acts on shear flows.
+- morris-monaghan (Morris & Monaghan 1997 eq. 10, with the (alpha_max - alpha) source of
+  Rosswog et al. 2000): a per-particle alpha_i in State.extra["alpha"] obeying
+      d alpha_i/dt = -(alpha_i - alpha_min) / tau_i + max(-div v_i, 0) (alpha_max - alpha_i),
+      tau_i = h_i / (l c_i);  s_i = alpha_i / alpha_max.
+- cullen-dehnen (Cullen & Dehnen 2010, simplified; see `cullen_dehnen`): alpha_loc from a
+  Balsara-limited compression indicator, an instant rise to alpha_loc, decay on
+  tau_i = h_i / (2 l v_sig,i).
+Parameters (params["viscosity"], the viscosity term's sub-dict): "alpha" is alpha_max,
+"alpha_min" and "decay" (= l, 0.1-0.2 in MM97) for the time-dependent switches.
+Velocity divergence and curl are SPH estimates from the pairs (Price 2012 eqs. 79-80).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from jaxsph.kernels import Kernel
+from jaxsph.physics.common import relative_velocity, symmetric_grad_w
+from jaxsph.physics.term import Term
+from jaxsph.physics.viscosity import signal_speed
+from jaxsph.state import Rates
+
+SWITCH_NAMES = ("none", "balsara", "morris-monaghan", "cullen-dehnen")
+
+# Balsara's (1995) floor, in units of c_i / h_i, that keeps s_i finite in still gas.
+BALSARA_FLOOR = 1e-4
+
+
+class Switch(NamedTuple):
+    """A viscosity switch.
+
+    Attributes:
+      name: one of SWITCH_NAMES.
+      factor: (state, fields, pairs, params) -> [n] s_i, scaling the viscosity.
+      term: Term evolving State.extra["alpha"] (the time-dependent switches) or None.
+      extra_fields: names of the State.extra fields the switch needs (see `init_extra`).
+    """
+
+    name: str
+    factor: Callable
+    term: Term | None = None
+    extra_fields: tuple = ()
+
+
+def velocity_gradients(kernel: Kernel, state, fields, pairs):
+    """SPH div v and |curl v| per particle (Price 2012 eqs. 79-80, with the grad-h Omega):
+
+        div v_i  = -1/(Omega_i rho_i) sum_j m_j v_ij . grad_i W_ij(h_i)
+        curl v_i = -1/(Omega_i rho_i) sum_j m_j v_ij x grad_i W_ij(h_i)
+
+    Returns:
+      (div [n], curl_magnitude [n]); curl is 0 in 1D, the z-component's size in 2D.
+    """
+    grad_w = symmetric_grad_w(kernel, pairs, fields.smoothing_length, False)
+    v_ij = relative_velocity(state.velocity, pairs)
+    m_j = jnp.where(pairs.mask, state.mass[pairs.j], 0.0)
+    scale = -1.0 / (fields.omega * fields.density)
+    div = scale * jnp.sum(m_j * jnp.sum(v_ij * grad_w, axis=-1), axis=1)
+    dim = state.position.shape[1]
+    if dim == 1:
+        curl = jnp.zeros_like(div)
+    elif dim == 2:
+        cross = v_ij[..., 0] * grad_w[..., 1] - v_ij[..., 1] * grad_w[..., 0]
+        curl = jnp.abs(scale * jnp.sum(m_j * cross, axis=1))
+    else:
+        cross = jnp.cross(v_ij, grad_w)
+        vec = scale[:, None] * jnp.sum(m_j[..., None] * cross, axis=1)
+        sq = jnp.sum(vec**2, axis=-1)
+        positive = sq > 0
+        curl = jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
+    return div, curl
+
+
+def balsara_factor(div, curl, sound_speed, smoothing_length):
+    """f_i = |div v| / (|div v| + |curl v| + 1e-4 c/h) (Balsara 1995), 0 in still, cold gas."""
+    num = jnp.abs(div)
+    den = num + curl + BALSARA_FLOOR * sound_speed / smoothing_length
+    ok = den > 0
+    return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
+
+
+def balsara(kernel: Kernel) -> Switch:
+    """Balsara (1995) shear limiter (no evolved field)."""
+
+    def factor(state, fields, pairs, params):
+        div, curl = velocity_gradients(kernel, state, fields, pairs)
+        return balsara_factor(div, curl, fields.sound_speed, fields.smoothing_length)
+
+    return Switch("balsara", factor)
+
+
+def _alpha_over_max(state, params):
+    alpha_max = params["viscosity"]["alpha"]
+    return state.extra["alpha"] / alpha_max
+
+
+def morris_monaghan(kernel: Kernel) -> Switch:
+    """Time-dependent alpha of Morris & Monaghan (1997) (see module docstring).
+
+    The term "viscosity_switch" returns Rates.extra["alpha"] = d alpha_i/dt; the
+    integrators advance State.extra["alpha"] with it.
+    """
+
+    def rates(state, fields, pairs, params):
+        visc = params["viscosity"]
+        div, _ = velocity_gradients(kernel, state, fields, pairs)
+        alpha = state.extra["alpha"]
+        decay_rate = visc["decay"] * fields.sound_speed / fields.smoothing_length   # 1 / tau_i
+        source = jnp.maximum(-div, 0.0) * (visc["alpha"] - alpha)
+        d_alpha = -(alpha - visc["alpha_min"]) * decay_rate + source
+        return Rates(jnp.zeros_like(state.velocity), jnp.zeros_like(state.internal_energy),
+                     {"alpha": d_alpha})
+
+    def factor(state, fields, pairs, params):
+        return _alpha_over_max(state, params)
+
+    return Switch("morris-monaghan", factor, Term("viscosity_switch", rates), ("alpha",))
+
+
+def cullen_dehnen(kernel: Kernel) -> Switch:
+    """Cullen & Dehnen (2010) switch, simplified.
+
+    Kept from CD10 (their eqs. 12-14, with their h = the kernel support radius
+    H_i = support * h_i): a local target alpha_loc,i = alpha_max H_i^2 A_i / (H_i^2 A_i + c_i^2),
+    an instant rise where alpha_loc > alpha_i (here: the viscosity uses max(alpha_i,
+    alpha_loc,i), while the stored alpha_i climbs to alpha_loc on tau = h_i / v_sig,i so that
+    the memory survives behind the shock), and a decay to alpha_loc on
+    tau_i = H_i / (2 l v_sig,i) elsewhere, v_sig,i = max_j (c_i + c_j - 3 w_ij).
+    Simplified: the shock indicator A_i = (xi_i max(-div v_i, 0))^2 uses the compression
+    itself instead of its time derivative d(div v)/dt (no stored previous div v; same
+    units 1/t^2), the limiter xi_i is Balsara's factor instead of CD10's R_i-based eq. 18,
+    and the denominator uses c_i^2 instead of v_sig,i^2 (v_sig contains the compression
+    itself, which would cap alpha_loc far below alpha_max). alpha_loc >= alpha_min.
+    """
+    def local(state, fields, pairs, params):
+        visc = params["viscosity"]
+        div, curl = velocity_gradients(kernel, state, fields, pairs)
+        h = fields.smoothing_length
+        xi = balsara_factor(div, curl, fields.sound_speed, h)
+        a = (xi * jnp.maximum(-div, 0.0)) ** 2
+        v_sig = jnp.maximum(jnp.max(signal_speed(state, fields, pairs)[0], axis=1),
+                            fields.sound_speed)
+        h2a = (kernel.support * h) ** 2 * a
+        den = h2a + fields.sound_speed**2
+        ok = den > 0
+        alpha_loc = visc["alpha"] * jnp.where(ok, h2a / jnp.where(ok, den, 1.0), 0.0)
+        return jnp.maximum(alpha_loc, visc["alpha_min"]), v_sig
+
+    def rates(state, fields, pairs, params):
+        alpha_loc, v_sig = local(state, fields, pairs, params)
+        alpha = state.extra["alpha"]
+        h = fields.smoothing_length
+        decay = 2.0 * params["viscosity"]["decay"] * v_sig / (kernel.support * h)  # 1/tau_i
+        rise = v_sig / h
+        d_alpha = (alpha_loc - alpha) * jnp.where(alpha > alpha_loc, decay, rise)
+        return Rates(jnp.zeros_like(state.velocity), jnp.zeros_like(state.internal_energy),
+                     {"alpha": d_alpha})
+
+    def factor(state, fields, pairs, params):
+        alpha_loc, _ = local(state, fields, pairs, params)
+        return jnp.maximum(state.extra["alpha"], alpha_loc) / params["viscosity"]["alpha"]
+
+    return Switch("cullen-dehnen", factor, Term("viscosity_switch", rates), ("alpha",))
+
+
+def get_switch(name: str, kernel: Kernel) -> Switch | None:
+    """The switch called `name` (one of SWITCH_NAMES); "none" returns None."""
+    if name == "none":
+        return None
+    if name == "balsara":
+        return balsara(kernel)
+    if name == "morris-monaghan":
+        return morris_monaghan(kernel)
+    if name == "cullen-dehnen":
+        return cullen_dehnen(kernel)
+    raise ValueError(f"unknown viscosity switch {name!r}; valid: {', '.join(SWITCH_NAMES)}")
+
+
+def switch_params(*, alpha_min: float = 0.1, decay: float = 0.1) -> dict:
+    """Entries the time-dependent switches read from params["viscosity"] (merge them in)."""
+    if not alpha_min >= 0:
+        raise ValueError(f"alpha_min must be >= 0, got {alpha_min!r}")
+    if not decay > 0:
+        raise ValueError(f"decay (l in tau = h / (l c)) must be > 0, got {decay!r}")
+    return {"alpha_min": alpha_min, "decay": decay}
+
+
+def init_extra(switch: Switch | None, state, alpha0):
+    """`state` with the switch's extra fields set: extra["alpha"] = alpha0 ([] or [n]) for the
+    time-dependent switches; unchanged for none / balsara."""
+    if switch is None or not switch.extra_fields:
+        return state
+    alpha = jnp.broadcast_to(jnp.asarray(alpha0, state.internal_energy.dtype),
+                             state.internal_energy.shape)
+    return state.replace(extra={**state.extra, "alpha": alpha})
