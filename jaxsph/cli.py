@@ -1,4 +1,5 @@
-"""Command line: `jaxsph list`, `jaxsph run SCENE [--set key=value ...] [--out DIR]`."""
+"""Command line: `jaxsph list`, `jaxsph run SCENE [--set key=value ...] [--out DIR]
+[--restart SNAPSHOT]`, `jaxsph tune`."""
 
 from __future__ import annotations
 
@@ -32,47 +33,41 @@ def cmd_list(args) -> int:
     return 0
 
 
-def _prepare_out(out: str, overwrite: bool) -> None:
-    if os.path.isdir(out) and any(n.startswith("snapshot_") or n == "errors.json"
-                                  for n in os.listdir(out)):
-        if not overwrite:
-            raise ValueError(f"output folder {out!r} already holds a run; choose another --out "
-                             "or pass --overwrite to replace it")
-    os.makedirs(out, exist_ok=True)
-
-
 def cmd_run(args) -> int:
     import jax
 
-    from jaxsph import io, simulate
+    from jaxsph import restart, simulate
     from jaxsph.analysis import l1_errors
     from jaxsph.plotting import plot_profiles
     from jaxsph.scenes import get_scene
 
     scene = get_scene(args.scene)
     overrides = _parse_sets(args.set)
-    config = scene.resolve(overrides)
-    if config.get("dtype", "float64") == "float64":
-        jax.config.update("jax_enable_x64", True)
-    out = args.out or os.path.join("runs", args.scene)
-    _prepare_out(out, args.overwrite)
-    setup = scene.builder(config)
-    meta = {"scene": setup.name, "config": config}
+    if args.restart:
+        plan = restart.resume(args.restart, overrides, scene=args.scene)
+        out = args.out or os.path.dirname(os.path.abspath(args.restart))
+    else:
+        config = scene.resolve(overrides)
+        if config.get("dtype", "float64") == "float64":
+            jax.config.update("jax_enable_x64", True)
+        plan = restart.fresh(scene.builder(config))
+        out = args.out or os.path.join("runs", args.scene)
+    restart.prepare_output_dir(out, args.overwrite, resume_from=args.restart)
+    setup, config = plan.setup, plan.setup.config
     table = []
 
     def on_output(index, state, fields):
-        io.write_snapshot(os.path.join(out, f"snapshot_{index:03d}.hdf5"), state, fields,
-                          box=setup.model.box, meta=meta)
         if setup.exact is not None and setup.state.dim == 1:
             exact = setup.exact(state.position[:, 0], float(state.time))
             table.append({"time": float(state.time),
                           **l1_errors(state, fields, exact, setup.region)})
 
     start = time.perf_counter()
-    result = simulate.run(setup.model, setup.state, setup.params,
-                          output_times=setup.output_times, on_output=on_output,
-                          integrator=setup.config.get("integrator", "rk2"),
-                          progress=args.progress)
+    result = simulate.run(setup.model, plan.state, setup.params,
+                          output_times=plan.output_times, on_output=on_output,
+                          on_snapshot=restart.SnapshotWriter(out, setup),
+                          integrator=config.get("integrator", "rk2"),
+                          progress=args.progress, **plan.run_kwargs)
     wall = time.perf_counter() - start
     print(f"{setup.name}: {setup.state.n} particles, {result.steps} steps, "
           f"{wall:.2f} s wall (compilation included); snapshots in {out}/")

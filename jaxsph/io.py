@@ -7,8 +7,11 @@ zero, Velocities [N, 3], Masses, InternalEnergy, Density, Pressure, SmoothingLen
 ParticleIDs). Coordinates are stored as the code holds them (a shock tube lives on
 [-1, 1)); the box's lower corner is the attribute `BoxLower` of group `jaxsph`, which
 also keeps the scene name, its parameters and the step count (JSON attributes).
-A file is written under a temporary name in the same folder, flushed, then renamed,
-so a reader never sees a half-written snapshot under the final name.
+A file is written under a dot-prefixed temporary name (`.tmp-*`) in the same folder,
+flushed, then renamed (os.replace, atomic), so a reader never sees a half-written snapshot
+under the final name, even when the process is killed (tests/test_restart.py SIGKILLs a
+writer); `restart.prepare_output_dir` removes stale temporaries. Reading names what is
+missing, mis-shaped or unreadable (truncated) instead of raising h5py's errors.
 """
 
 from __future__ import annotations
@@ -111,24 +114,55 @@ def read_snapshot(path, *, dtype=None):
         if "Time" not in header.attrs:
             raise ValueError(f"snapshot {path!r} lacks the Header attribute 'Time'")
         dim = int(header.attrs.get("Dimension", 3))
-        extra = {k[len("Extra_"):]: part[k][()] for k in part if k.startswith("Extra_")}
+        if dim not in (1, 2, 3):
+            raise ValueError(f"snapshot {path!r} has Header/Dimension = {dim}; "
+                             "expected 1, 2 or 3")
+
+        def read(name):
+            try:
+                return part[name][()]
+            except (OSError, KeyError, RuntimeError) as err:
+                raise ValueError(f"snapshot {path!r}: cannot read PartType0/{name} ({err}); "
+                                 "the file is truncated or corrupt") from None
+
+        data = {name: read(name) for name in REQUIRED}
+        coords = data["Coordinates"]
+        if coords.ndim != 2 or coords.shape[1] < dim:
+            raise ValueError(f"snapshot {path!r}: PartType0/Coordinates has shape {coords.shape}, "
+                             f"expected [N, 3] (at least [N, {dim}])")
+        n = coords.shape[0]
+        for name, value in data.items():
+            vector = name in ("Coordinates", "Velocities")
+            ok = (value.ndim == 2 and value.shape[0] == n and value.shape[1] >= dim) if vector \
+                else value.shape == (n,)
+            if not ok:
+                want = f"[{n}, 3]" if vector else f"[{n}]"
+                raise ValueError(f"snapshot {path!r}: PartType0/{name} has shape {value.shape}, "
+                                 f"expected {want} (N = {n} particles from Coordinates)")
+        extra = {k[len("Extra_"):]: read(k) for k in part if k.startswith("Extra_")}
         ours = f["jaxsph"] if "jaxsph" in f else None
+        try:
+            meta = json.loads(ours.attrs["meta"]) if ours is not None and "meta" in ours.attrs \
+                else {}
+        except ValueError:
+            raise ValueError(f"snapshot {path!r}: attribute jaxsph/meta is not valid "
+                             "JSON") from None
         info = {
-            "meta": json.loads(ours.attrs["meta"]) if ours is not None else {},
+            "meta": meta,
             "box_size": np.asarray(header.attrs.get("BoxSize", np.zeros(3)))[:dim],
             "box_lower": (np.asarray(ours.attrs["BoxLower"])[:dim] if ours is not None
                           else np.zeros(dim)),
             "periodic": bool(ours.attrs["Periodic"]) if ours is not None else False,
-            "density": part["Density"][()] if "Density" in part else None,
-            "pressure": part["Pressure"][()] if "Pressure" in part else None,
+            "density": read("Density") if "Density" in part else None,
+            "pressure": read("Pressure") if "Pressure" in part else None,
         }
-        dtype = dtype or part["Coordinates"].dtype
+        dtype = dtype or data["Coordinates"].dtype
         state = State(
-            position=jnp.asarray(part["Coordinates"][:, :dim], dtype),
-            velocity=jnp.asarray(part["Velocities"][:, :dim], dtype),
-            mass=jnp.asarray(part["Masses"][()], dtype),
-            internal_energy=jnp.asarray(part["InternalEnergy"][()], dtype),
-            smoothing_length=jnp.asarray(part["SmoothingLength"][()], dtype),
+            position=jnp.asarray(data["Coordinates"][:, :dim], dtype),
+            velocity=jnp.asarray(data["Velocities"][:, :dim], dtype),
+            mass=jnp.asarray(data["Masses"], dtype),
+            internal_energy=jnp.asarray(data["InternalEnergy"], dtype),
+            smoothing_length=jnp.asarray(data["SmoothingLength"], dtype),
             time=jnp.asarray(header.attrs["Time"], dtype),
             extra={k: jnp.asarray(v, dtype) for k, v in extra.items()})
     return state, info

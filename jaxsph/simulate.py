@@ -1,10 +1,14 @@
 """The time loop: `lax.scan` over steps inside one jit, an outer host loop over chunks.
 
-Between chunks the host checks neighbour overflow (re-allocates and redoes the chunk
-from its start), non-finite values (stops with the step, time, particle IDs and field;
-nothing is written from a bad state), advances a progress bar and, when an output
-time is reached exactly, calls `on_output`. Steps past the target time inside a chunk
-are skipped by `lax.cond`, so they cost nothing.
+Between chunks the host checks, in this order: neighbour overflow (re-allocates and redoes
+the chunk from its start), non-finite values (stops with `NonFiniteError` naming the exact
+step, the time, the field and the particle IDs; nothing is written from a bad state, so the
+last good snapshot stays the last file), a physics time step below the floor `dt_min`
+(stops with `TimeStepError` naming the criterion -- CFL, viscous signal, acceleration -- and
+the particle that set it). When an output time is reached exactly it calls `on_output` /
+`on_snapshot` and re-allocates the neighbour list from the output state, so a run restarted
+from any snapshot repeats the straight run bit for bit (see `jaxsph.restart`). Steps past
+the target time inside a chunk are skipped by `lax.cond`, so they cost nothing.
 """
 
 from __future__ import annotations
@@ -19,11 +23,39 @@ import numpy as np
 
 from jaxsph.integrate import get_integrator
 from jaxsph.model import Model, evaluate
-from jaxsph.validate import check_state
+from jaxsph.validate import check_params, check_run_setup, check_state
+
+# The physics dt may not fall below DT_MIN_RELATIVE * (t_end - t_0), nor below
+# DT_MIN_ULPS units in the last place of the time (a smaller step cannot advance t).
+DT_MIN_RELATIVE = 1e-12
+DT_MIN_ULPS = 8
 
 
 class NonFiniteError(FloatingPointError):
-    """The state became NaN/Inf; the message names the step, time, field and particles."""
+    """The state became NaN/Inf; the message names the step, time, field and particles.
+
+    Attributes: step (the step that produced it), time, fields ({name: [ids]}),
+    last_good_state (the state at the start of the failed chunk).
+    """
+
+    def __init__(self, message, *, step=None, time=None, fields=None, last_good_state=None):
+        super().__init__(message)
+        self.step, self.time, self.fields = step, time, fields or {}
+        self.last_good_state = last_good_state
+
+
+class TimeStepError(RuntimeError):
+    """The physics time step fell below `dt_min`; the message names criterion and particle.
+
+    Attributes: step, time, dt_max, dt_min, report (see `timestep_report`), state (the
+    last good state, at which the limit was evaluated).
+    """
+
+    def __init__(self, message, *, step=None, time=None, dt_max=None, dt_min=None,
+                 report=None, state=None):
+        super().__init__(message)
+        self.step, self.time, self.dt_max, self.dt_min = step, time, dt_max, dt_min
+        self.report, self.state = report, state
 
 
 class StepLimitError(RuntimeError):
@@ -36,8 +68,9 @@ class RunResult:
 
     Attributes:
       outputs: list of (state, fields) at each output time, in order.
-      steps: total steps taken.
-      reallocations: how often a neighbour list overflowed and was re-allocated.
+      steps: total steps taken (including `start_step`).
+      reallocations: how often a neighbour list overflowed and was re-allocated
+        (including `start_reallocations`).
       final_state: state at the last output time.
     """
 
@@ -54,32 +87,55 @@ def _finite(tree):
 
 
 def make_chunk(model: Model, steps_per_chunk: int, integrator: str = "rk2"):
-    """jit(chunk)(state, nbrs, params, t_target) -> (state, nbrs, steps_taken, min_dt).
+    """jit(chunk)(state, nbrs, params, t_target, dt_min=None)
+    -> (state, nbrs, steps_taken, min_dt, info).
 
     Up to `steps_per_chunk` steps towards `t_target`; a step runs only while
-    time < t_target, the neighbour list has not overflowed and the state is finite.
+    time < t_target, the neighbour list has not overflowed, the state is finite and no
+    step's physics limit dt_max fell below `dt_min` (that step is then not taken: the
+    returned state is the last one whose limit was acceptable).
+    info: {"prev_time": [] time before the last step taken, "dt_max": [] the limit of
+    the last step attempted, "dt_tripped": [] bool}.
     """
     step_fn = get_integrator(integrator)(
         lambda s, nb, p: evaluate(model, s, nb, p), model.shift_fn)
 
-    def chunk(state, nbrs, params, t_target):
+    def chunk(state, nbrs, params, t_target, dt_min=None):
         big = jnp.asarray(jnp.inf, state.time.dtype)
+        floor = jnp.asarray(0.0 if dt_min is None else dt_min, state.time.dtype)
 
         def body(carry, _):
-            state, nbrs, taken, min_dt = carry
-            active = (state.time < t_target) & ~nbrs.did_overflow & _finite(state)
+            state, nbrs, taken, min_dt, prev_time, last_dt_max, tripped = carry
+            active = (state.time < t_target) & ~nbrs.did_overflow & _finite(state) & ~tripped
 
             def advance(args):
-                new, new_nbrs, info = step_fn(args[0], args[1], params, t_target)
-                return new, new_nbrs, info.dt
+                old, old_nbrs = args
+                new, new_nbrs, info = step_fn(old, old_nbrs, params, t_target)
+                low = info.dt_max < floor
+                # A step whose limit is below the floor is not taken: the host reports on
+                # the state that produced the limit.
+                new = jax.tree_util.tree_map(lambda a, b: jnp.where(low, a, b), old, new)
+                new_nbrs = jax.tree_util.tree_map(lambda a, b: jnp.where(low, a, b),
+                                                  old_nbrs, new_nbrs)
+                return (new, new_nbrs, jnp.where(low, big, info.dt.astype(big.dtype)),
+                        jnp.asarray(info.dt_max, big.dtype), low)
 
-            state, nbrs, dt = jax.lax.cond(active, advance, lambda a: (a[0], a[1], big),
-                                           (state, nbrs))
-            return (state, nbrs, taken + active.astype(jnp.int32), jnp.minimum(min_dt, dt)), None
+            def skip(args):
+                return args[0], args[1], big, last_dt_max, jnp.asarray(False)
 
-        carry = (state, nbrs, jnp.asarray(0, jnp.int32), big)
-        (state, nbrs, taken, min_dt), _ = jax.lax.scan(body, carry, None, length=steps_per_chunk)
-        return state, nbrs, taken, min_dt
+            new_state, nbrs, dt, dt_max, low = jax.lax.cond(active, advance, skip, (state, nbrs))
+            stepped = active & ~low
+            prev_time = jnp.where(stepped, state.time, prev_time)
+            carry = (new_state, nbrs, taken + stepped.astype(jnp.int32), jnp.minimum(min_dt, dt),
+                     prev_time, dt_max, tripped | low)
+            return carry, None
+
+        carry = (state, nbrs, jnp.asarray(0, jnp.int32), big, state.time, big,
+                 jnp.asarray(False))
+        (state, nbrs, taken, min_dt, prev_time, last_dt_max, tripped), _ = jax.lax.scan(
+            body, carry, None, length=steps_per_chunk)
+        return state, nbrs, taken, min_dt, {"prev_time": prev_time, "dt_max": last_dt_max,
+                                            "dt_tripped": tripped}
 
     return jax.jit(chunk)
 
@@ -94,29 +150,208 @@ def make_fields(model: Model):
     return jax.jit(fields)
 
 
-def describe_non_finite(state, step: int) -> str:
-    """Message naming the fields and particle indices that are NaN/Inf."""
-    parts = []
-    names = {"position": state.position, "velocity": state.velocity,
-             "internal_energy": state.internal_energy,
-             "smoothing_length": state.smoothing_length,
-             **{f"extra[{k}]": v for k, v in state.extra.items()}}
-    for name, value in names.items():
+def _state_fields(state) -> dict:
+    return {"position": state.position, "velocity": state.velocity,
+            "internal_energy": state.internal_energy,
+            "smoothing_length": state.smoothing_length,
+            **{f"extra[{k}]": v for k, v in state.extra.items()}}
+
+
+def non_finite_fields(state) -> dict:
+    """{field name: [particle IDs]} of every per-particle field holding NaN/Inf."""
+    found = {}
+    for name, value in _state_fields(state).items():
         value = np.asarray(value)
         bad = ~np.isfinite(value.reshape(value.shape[0], -1)).all(axis=1)
         if bad.any():
-            ids = np.flatnonzero(bad)
-            shown = ", ".join(map(str, ids[:10])) + (" ..." if ids.size > 10 else "")
-            parts.append(f"{name} of {ids.size} particle(s) (IDs {shown})")
-    return (f"non-finite state within the chunk ending at step {step}, t = {float(state.time):.6g}: "
-            + "; ".join(parts or ["time"]))
+            found[name] = np.flatnonzero(bad).tolist()
+    if not np.isfinite(np.asarray(state.time)):
+        found["time"] = []
+    return found
+
+
+def describe_non_finite(state, step: int, prev_time: float | None = None) -> str:
+    """Message naming the step, time, fields and particle IDs that are NaN/Inf.
+
+    Args:
+      state: the first non-finite state.
+      step: the step (1-based count since the run's start) that produced it.
+      prev_time: the time at the start of that step (the last good time), if known.
+    """
+    parts = []
+    for name, ids in non_finite_fields(state).items():
+        shown = ", ".join(map(str, ids[:10])) + (" ..." if len(ids) > 10 else "")
+        parts.append(f"{name} of {len(ids)} particle(s) (IDs {shown})" if ids else name)
+    when = f"t = {float(state.time):.6g}"
+    if prev_time is not None:
+        when = f"the step from t = {prev_time:.6g} to {when}"
+    return f"non-finite state at step {step} ({when}): " + "; ".join(parts or ["time"])
+
+
+# ---------------------------------------------------------------------------------------
+# Per-criterion time-step limits, evaluated on the host when the floor trips.
+
+def _viscous_mu(state, fields, pairs, epsilon):
+    """mu_ij [n, k] of Monaghan (1992) for approaching pairs (0 otherwise)."""
+    v_ij = jnp.where(pairs.mask[..., None],
+                     state.velocity[:, None, :] - state.velocity[pairs.j], 0.0)
+    vr = jnp.sum(v_ij * pairs.dx, axis=-1)
+    h = fields.smoothing_length
+    h_ij = 0.5 * (h[:, None] + h[pairs.j])
+    approaching = pairs.mask & (vr < 0)
+    return jnp.where(approaching, h_ij * vr / (pairs.r**2 + epsilon * h_ij**2), 0.0)
+
+
+CFL = "CFL (C_CFL h / (c + v_approach))"
+VISCOUS = "viscous signal (C_CFL h / v_sig)"
+ACCELERATION = "acceleration (C_acc sqrt(eps / |a|))"
+
+
+def timestep_report(model: Model, state, nbrs, params) -> dict:
+    """Per-particle time-step limits of every criterion the model's terms use.
+
+    Re-derives, particle by particle, the limits that the terms only return as a minimum
+    (physics/hydro.py, viscosity.py, gravity.py):
+      CFL:            dt_i = C_CFL h_i / (c_i + max_j approach speed_ij)  (term "hydro")
+      viscous signal: dt_i = C_CFL h_i / (c_i + 1.2 (alpha c_i + beta max_j |mu_ij|))
+                                                            (term "viscosity", Monaghan 1992)
+      acceleration:   dt_i = C_acc sqrt(eps / |a_i|)                     (term "gravity")
+    Terms the report does not know are evaluated as a whole through their `max_dt`
+    when the composed term exposes them as `parts`.
+
+    Returns:
+      {criterion: {"dt": float, "particle": int, "limits": np.ndarray [n]}} plus
+      "dt_max": the model's own minimum and "fields": the Fields used.
+    """
+    from jaxsph.neighbours import make_pairs
+
+    if hasattr(model.search, "update_h"):     # as in model.evaluate
+        nbrs = model.search.update_h(state.position, model.radius(state), nbrs,
+                                     state.smoothing_length)
+    else:
+        nbrs = model.search.update(state.position, model.radius(state), nbrs)
+    pairs = make_pairs(state.position, nbrs, model.displacement_fn)
+    fields = model.fields_fn(state, pairs, params)
+    dt_max = model.term.max_dt(state, fields, pairs, params)
+    names = model.term.name.split("+")
+    cfl = params["timestep"]["cfl"]
+    tiny = jnp.finfo(fields.sound_speed.dtype).tiny
+    h, c = fields.smoothing_length, fields.sound_speed
+    limits = {}
+    if "hydro" in names:
+        # physics/hydro.py: the sound speed plus the fastest pairwise approach speed.
+        v_ij = jnp.where(pairs.mask[..., None],
+                         state.velocity[:, None, :] - state.velocity[pairs.j], 0.0)
+        safe_r = jnp.where(pairs.mask & (pairs.r > 0), pairs.r, 1.0)
+        w_ij = jnp.where(pairs.mask, jnp.sum(v_ij * pairs.dx, axis=-1) / safe_r, 0.0)
+        approach = jnp.max(jnp.maximum(-w_ij, 0.0), axis=1)
+        limits[CFL] = cfl * h / jnp.maximum(c + approach, tiny)
+    if "viscosity" in names and "viscosity" in params:
+        visc = params["viscosity"]
+        mu = _viscous_mu(state, fields, pairs, visc["epsilon"])
+        signal = c + 1.2 * (visc["alpha"] * c + visc["beta"] * jnp.max(jnp.abs(mu), axis=1))
+        limits[VISCOUS] = cfl * h / jnp.maximum(signal, tiny)
+    if "gravity" in names and "gravity" in params:
+        from jaxsph.physics.gravity import DEFAULT_C_ACC, accelerations
+
+        grav = params["gravity"]
+        acc = accelerations(state.position, state.mass, grav["G"], grav["softening"])
+        a = jnp.sqrt(jnp.sum(acc * acc, axis=-1))
+        c_acc = params["timestep"].get("c_acc", DEFAULT_C_ACC)
+        limits[ACCELERATION] = jnp.where(
+            a > tiny, c_acc * jnp.sqrt(grav["softening"] / jnp.maximum(a, tiny)), jnp.inf)
+    report = {}
+    for name, value in limits.items():
+        value = np.asarray(value)
+        i = int(np.nanargmin(np.where(np.isnan(value), np.inf, value)))
+        report[name] = {"dt": float(value[i]), "particle": i, "limits": value}
+    for part in getattr(model.term, "parts", ()):
+        if part.name not in ("hydro", "viscosity", "gravity") and part.max_dt is not None:
+            report[f"term {part.name}"] = {
+                "dt": float(part.max_dt(state, fields, pairs, params)), "particle": None,
+                "limits": None}
+    known = [v["dt"] for v in report.values()]
+    if not known or not np.isclose(min(known), float(dt_max), rtol=1e-9, atol=0.0):
+        # A term form whose per-particle limit is not re-derived here (e.g. another
+        # viscosity): find the limiting particle from the gradient of the model's own
+        # minimum, which jnp.min routes to the argmin (plus its pair partners, weaker).
+        def limit(h):
+            return model.term.max_dt(state, fields.replace(smoothing_length=h), pairs, params)
+
+        grad = np.abs(np.asarray(jax.grad(limit)(fields.smoothing_length)))
+        i = int(np.argmax(np.where(np.isfinite(grad), grad, -1.0)))
+        others = [k for k in names if k != "hydro"] or names
+        report[f"term {'+'.join(others)} (limit of the whole term)"] = {
+            "dt": float(dt_max), "particle": i, "limits": None}
+    report["dt_max"] = float(dt_max)
+    report["fields"] = fields
+    return report
+
+
+def describe_timestep(report: dict, state, step: int, dt_min: float) -> str:
+    """The message of a `TimeStepError`: the limiting criterion and particle, then the rest."""
+    criteria = {k: v for k, v in report.items() if k not in ("dt_max", "fields")}
+    ranked = sorted(criteria.items(), key=lambda kv: kv[1]["dt"])
+    fields = report["fields"]
+
+    def who(entry):
+        i = entry["particle"]
+        if i is None:
+            return ""
+        speed = float(np.linalg.norm(np.asarray(state.velocity[i])))
+        return (f" at particle ID {i} (x = {np.asarray(state.position[i]).tolist()}, "
+                f"h = {float(fields.smoothing_length[i]):.3g}, "
+                f"rho = {float(fields.density[i]):.3g}, c = {float(fields.sound_speed[i]):.3g}, "
+                f"|v| = {speed:.3g}, u = {float(state.internal_energy[i]):.3g})")
+
+    msg = (f"time step dt_max = {report['dt_max']:.3g} fell below the floor dt_min = "
+           f"{dt_min:.3g} at step {step + 1} (t = {float(state.time):.6g})")
+    if ranked:
+        name, entry = ranked[0]
+        msg += f"; limiting criterion: {name}, dt = {entry['dt']:.3g}{who(entry)}"
+        others = ", ".join(f"{k}: dt = {v['dt']:.3g}" for k, v in ranked[1:])
+        if others:
+            msg += f"; other criteria: {others}"
+    return msg + ("; pass a smaller dt_min to run() if this step is intended, or check the "
+                  "initial conditions and parameters")
+
+
+def default_dt_min(t0: float, t_end: float, dtype) -> float:
+    """The default floor: max(1e-12 (t_end - t0), 8 ulp(max |t|)) -- below it the time
+    itself cannot advance in `dtype`."""
+    ulp = float(jnp.finfo(dtype).eps) * max(abs(t0), abs(t_end))
+    return max(DT_MIN_RELATIVE * (t_end - t0), DT_MIN_ULPS * ulp)
+
+
+def _grow(reallocations: int) -> float:
+    return 1.5 ** min(reallocations, 8) if reallocations else 1.0
+
+
+def allocate(model: Model, state, reallocations: int = 0):
+    """Host: the neighbour list `run` uses for `state` after `reallocations` overflows
+    (the head-room grows 1.5x per overflow, at most 1.5^8). Deterministic in
+    (state, reallocations), which is what makes restarts bit for bit."""
+    if not reallocations:
+        return model.allocate(state)
+    return _reallocate(model, state.position, np.asarray(model.radius(state)),
+                       state.smoothing_length, reallocations)
+
+
+def _reallocate(model: Model, position, radius, smoothing_length, reallocations: int):
+    # Like Model.allocate: searches with per-particle radii also get h (allocate_h).
+    search = model.search
+    if hasattr(search, "allocate_h"):
+        return search.allocate_h(position, radius, smoothing_length, grow=_grow(reallocations))
+    return search.allocate(position, radius, grow=_grow(reallocations))
 
 
 def run(model: Model, state, params, *, output_times: Sequence[float],
         steps_per_chunk: int = 64, max_steps: int = 10_000_000, integrator: str = "rk2",
         on_output: Callable | None = None, on_chunk: Callable | None = None,
-        progress: bool = False,
-        max_reallocations: int = 20) -> RunResult:
+        on_snapshot: Callable | None = None, progress: bool = False,
+        max_reallocations: int = 20, dt_min: float | None = None,
+        reallocate_at_outputs: bool = True, start_step: int = 0,
+        start_output_index: int = 0, start_reallocations: int = 0) -> RunResult:
     """Advance `state` through every output time.
 
     Args:
@@ -129,42 +364,75 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
       integrator: name in `integrate.INTEGRATORS`.
       on_output: called as on_output(index, state, fields) at each output time.
       on_chunk: called as on_chunk(state, steps) after every accepted chunk (diagnostics).
+      on_snapshot: called as on_snapshot(index, state, fields, info) at each output time,
+        info = {"step", "output_index", "reallocations", "time"}: what a restart needs.
       progress: show a tqdm progress bar.
+      max_reallocations: stop after this many neighbour-list overflows.
+      dt_min: floor on the physics time step (TimeStepError below it); default
+        `default_dt_min(t0, t_end, dtype)`; 0 switches it off.
+      reallocate_at_outputs: re-allocate the neighbour list from each output state, so
+        that a restart from that output is bit for bit (costs one allocation per output,
+        and a recompilation when the capacity changes).
+      start_step, start_output_index, start_reallocations: counters of the run this one
+        continues (restart); the first output is numbered `start_output_index`.
     Returns:
       RunResult.
+    Raises:
+      ValueError on bad input (before compilation); NonFiniteError, TimeStepError,
+      StepLimitError, RuntimeError (neighbour list keeps overflowing) during the run.
     """
     check_state(state)
+    check_params(params)
     times = [float(t) for t in output_times]
     t0 = float(state.time)
     if not times or any(b <= a for a, b in zip([t0] + times, times)):
         raise ValueError(f"output_times must be increasing and after t = {t0}, got {times}")
+    if not isinstance(steps_per_chunk, int) or steps_per_chunk < 1:
+        raise ValueError(f"steps_per_chunk must be an int >= 1, got {steps_per_chunk!r}")
+    if dt_min is None:
+        dt_min = default_dt_min(t0, times[-1], state.time.dtype)
+    dt_min = float(dt_min)
+    if not (math.isfinite(dt_min) and dt_min >= 0):
+        raise ValueError(f"dt_min must be a finite number >= 0, got {dt_min!r}")
+    check_run_setup(model, state)
     chunk = make_chunk(model, steps_per_chunk, integrator)
     fields_fn = make_fields(model)
-    nbrs = model.allocate(state)
-    steps, reallocations, outputs = 0, 0, []
+    steps, reallocations, outputs = int(start_step), int(start_reallocations), []
+    nbrs = allocate(model, state, reallocations)
+    floor = jnp.asarray(dt_min, state.time.dtype)
     bar = None
     if progress:
         from tqdm.auto import tqdm
         bar = tqdm(total=times[-1] - t0, unit="t", bar_format="{l_bar}{bar}| t={n:.4g}/{total:.4g}")
     try:
-        for index, t_target in enumerate(times):
+        for local, t_target in enumerate(times):
+            index = start_output_index + local
             target = jnp.asarray(t_target, state.time.dtype)
             while float(state.time) < t_target:
-                new_state, new_nbrs, taken, _ = chunk(state, nbrs, params, target)
+                new_state, new_nbrs, taken, _, info = chunk(state, nbrs, params, target, floor)
                 if bool(new_nbrs.did_overflow):
                     reallocations += 1
-                    if reallocations > max_reallocations:
+                    if reallocations - start_reallocations > max_reallocations:
                         raise RuntimeError("neighbour list keeps overflowing after "
                                            f"{max_reallocations} re-allocations")
                     # Size the list for where the overflow happened, with growing head-room
                     # so that a retry cannot overflow at the same place again.
                     radius = max(float(model.radius(state)), float(model.radius(new_state)))
-                    grow = 1.5 ** min(reallocations, 8)
-                    nbrs = model.search.allocate(new_state.position, radius, grow=grow)
+                    nbrs = _reallocate(model, new_state.position, radius,
+                                       new_state.smoothing_length, reallocations)
                     continue
                 steps += int(taken)
                 if not bool(_finite(new_state)):
-                    raise NonFiniteError(describe_non_finite(new_state, steps))
+                    message = describe_non_finite(new_state, steps, float(info["prev_time"]))
+                    raise NonFiniteError(message, step=steps, time=float(new_state.time),
+                                         fields=non_finite_fields(new_state),
+                                         last_good_state=state)
+                if bool(info["dt_tripped"]):
+                    report = timestep_report(model, new_state, new_nbrs, params)
+                    raise TimeStepError(describe_timestep(report, new_state, steps, dt_min),
+                                        step=steps + 1, time=float(new_state.time),
+                                        dt_max=float(info["dt_max"]), dt_min=dt_min,
+                                        report=report, state=new_state)
                 if steps > max_steps:
                     raise StepLimitError(f"more than max_steps = {max_steps} steps before "
                                          f"t = {t_target}; reached t = {float(new_state.time):.6g}")
@@ -177,6 +445,12 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
             outputs.append((state, fields))
             if on_output is not None:
                 on_output(index, state, fields)
+            if on_snapshot is not None:
+                on_snapshot(index, state, fields, {"step": steps, "output_index": index,
+                                                   "reallocations": reallocations,
+                                                   "time": float(state.time)})
+            if reallocate_at_outputs and local + 1 < len(times):
+                nbrs = allocate(model, state, reallocations)
     finally:
         if bar is not None:
             bar.close()

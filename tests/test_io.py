@@ -81,3 +81,29 @@ def test_bad_files_give_clear_errors(tmp_path, snapshot):
         f.create_group("PartType0")
     with pytest.raises(ValueError, match="has no group 'Header'"):
         io.read_snapshot(tmp_path / "nohead.hdf5")
+
+
+def test_inconsistent_or_corrupt_files_name_the_dataset(tmp_path, snapshot):
+    path, setup, fields = snapshot
+    bad = tmp_path / "short.hdf5"
+    bad.write_bytes(path.read_bytes())
+    with h5py.File(bad, "a") as f:
+        del f["PartType0/Masses"]
+        f["PartType0/Masses"] = np.ones(3)
+    with pytest.raises(ValueError, match=r"PartType0/Masses has shape \(3,\), expected \[{n}\] "
+                                         r"\(N = {n} particles".format(n=setup.state.n)):
+        io.read_snapshot(bad)
+    meta = tmp_path / "meta.hdf5"
+    meta.write_bytes(path.read_bytes())
+    with h5py.File(meta, "a") as f:
+        f["jaxsph"].attrs["meta"] = "{not json"
+    with pytest.raises(ValueError, match="jaxsph/meta is not valid JSON"):
+        io.read_snapshot(meta)
+    # Cut inside the data (the superblock and headers survive): the read names the dataset
+    # or says the file cannot be opened -- never a bare h5py OSError.
+    for cut in (0.5, 0.8, 0.95):
+        data = path.read_bytes()
+        part = tmp_path / f"cut{cut}.hdf5"
+        part.write_bytes(data[: int(cut * len(data))])
+        with pytest.raises(ValueError, match="truncated"):
+            io.read_snapshot(part)

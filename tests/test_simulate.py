@@ -24,8 +24,8 @@ def test_overflow_is_reallocated_and_equals_ample_run():
     # A search whose allocation gives far too small a window: every chunk overflows
     # until the run re-allocates with growing head-room.
     tiny = setup.model.search._replace(
-        allocate=lambda position, radius, grow=1.0: sorted_1d(
-            setup.model.box, capacity_multiplier=0.2 * grow).allocate(position, radius))
+        allocate=lambda position, radius, grow=1.0, **h: sorted_1d(
+            setup.model.box, capacity_multiplier=0.2 * grow).allocate(position, radius, **h))
     model = type(setup.model)(**{**setup.model.__dict__, "search": tiny})
     small = run(model, setup.state, setup.params, output_times=setup.output_times)
     assert small.reallocations >= 1
@@ -76,7 +76,8 @@ def test_nan_mid_run_stops_with_step_time_field_and_ids():
     model = type(setup.model)(**{**setup.model.__dict__,
                                  "term": compose(setup.model.term, Term("poison", poison))})
     written = []
-    with pytest.raises(NonFiniteError, match=r"step \d+, t = .*velocity of 1 particle\(s\) \(IDs 3\)"):
+    with pytest.raises(NonFiniteError, match=r"step \d+ \(the step from t = .* to t = .*\): "
+                                            r"velocity of 1 particle\(s\) \(IDs 3\)"):
         run(model, setup.state, setup.params, output_times=[0.005, 0.05],
             on_output=lambda i, s, f: written.append(float(s.time)))
     assert written == [0.005]  # the good snapshot was kept, nothing written from a bad state
