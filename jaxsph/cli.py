@@ -101,6 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument("--out", help="output folder (default runs/SCENE)")
     p_run.add_argument("--overwrite", action="store_true",
                        help="allow writing into a folder that already holds a run")
+    p_run.add_argument("--restart", metavar="SNAPSHOT",
+                       help="continue the run that wrote SNAPSHOT (its folder unless --out)")
     p_run.add_argument("--no-plot", action="store_true")
     p_run.add_argument("--progress", action="store_true", help="show a progress bar")
     p_run.set_defaults(func=cmd_run)
@@ -121,6 +123,11 @@ def main(argv=None) -> int:
     except ValueError as err:
         print(f"jaxsph: error: {err}", file=sys.stderr)
         return 2
+    except (FloatingPointError, RuntimeError) as err:
+        # NonFiniteError, TimeStepError, StepLimitError, overflow: the run stopped loudly;
+        # every snapshot written before stays (nothing is written from a bad state).
+        print(f"jaxsph: run stopped: {type(err).__name__}: {err}", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":

@@ -6,7 +6,8 @@ cut to the n points nearest the centre, each point moved along its own ray to th
 r = sqrt(F), F its (tie-averaged) rank fraction in lattice radius: then M(<r) = r^2 exactly
 in the mean, the angular structure stays the lattice's (no Poisson noise), all masses 1/n.
 Free boundaries: the box is free and the neighbour search refits its extent at each
-allocation; a particle leaving it sets the overflow flag and the host re-allocates.
+allocation (the default `tree` search at every rebuild; `cell_list`: a particle leaving the
+gridded extent sets the overflow flag and the host re-allocates).
 Outputs at t / t_ff = 0.88, 2.20 (t_ff = (pi^2/8)^(1/2)) and every 0.1 in t up to t_end = 3;
 the t = 0 snapshot is the initial state itself.
 """
@@ -23,7 +24,7 @@ import numpy as np
 
 from jaxsph.physics.gravity import DEFAULT_C_ACC, DEFAULT_TILE, gravity
 from jaxsph.scenes.base import Parameter, Scene, Setup
-from jaxsph.scenes.common import float_dtype, hydro_model, hydro_params, hydro_parameters
+from jaxsph.scenes.common import float_dtype, hydro_model, hydro_parameters, hydro_params
 from jaxsph.space import Box
 from jaxsph.state import make_state
 
@@ -58,7 +59,7 @@ def lattice_sphere(n: int):
     if n < 8:
         raise ValueError(f"evrard needs n >= 8 particles, got {n}")
     spacing = (4.0 * math.pi / (3.0 * n)) ** (1.0 / 3.0)   # n cells fill the unit sphere
-    m = int(math.ceil(1.0 / spacing)) + 2
+    m = math.ceil(1.0 / spacing) + 2
     axis = (np.arange(-m, m) + 0.5) * spacing               # offset: no point at the centre
     grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
     r = np.linalg.norm(grid, axis=1)
@@ -98,7 +99,7 @@ def cold_collapse_radius(r0, t, G=1.0):
 
 def output_times(t_end: float = 3.0, every: float = 0.1) -> tuple:
     """Every `every` in t up to t_end, plus t_ff * (0.88, 2.20); sorted, t > 0."""
-    regular = [round(every * k, 12) for k in range(1, int(math.floor(t_end / every + 1e-9)) + 1)]
+    regular = [round(every * k, 12) for k in range(1, math.floor(t_end / every + 1e-9) + 1)]
     special = [f * T_FF for f in SNAPSHOT_FRACTIONS if f * T_FF <= t_end]
     times = sorted(set(regular) | set(special))
     return tuple(t for t in times if t > 0)
@@ -111,7 +112,7 @@ def snapshot_times() -> dict:
 
 def _variable_h_available() -> bool:
     try:
-        from jaxsph import smoothing  # noqa: F401
+        from jaxsph import smoothing
         from jaxsph.physics.hydro import hydro
     except ImportError:
         return False
@@ -152,7 +153,10 @@ def evrard_setup(config: dict) -> Setup:
         # One h for all particles and times, sized for the sparsest (outer) gas.
         h = np.full(n, config["eta"] * (mass / initial_density(1.0)) ** (1.0 / 3.0))
     state = make_state(position, np.zeros_like(position), mass, config["u0"], h, dtype=dtype)
-    search_name = "cell_list" if config["neighbours"] == "auto" else config["neighbours"]
+    # auto = the tree: the cell list has one cutoff (2.5 max h) for all particles, and
+    # after the bounce max h (expanding envelope) and the collapsed core make its lists
+    # and cells explode (N = 1024 was OOM-killed at 19.6 GB RSS by t = 1.6).
+    search_name = "tree" if config["neighbours"] == "auto" else config["neighbours"]
     model = hydro_model({**config, "neighbours": search_name}, BOX,
                         extra_terms=(gravity(tile=config["tile"]),))
     params = hydro_params(config)
