@@ -62,15 +62,30 @@ def cmd_run(args) -> int:
             table.append({"time": float(state.time),
                           **l1_errors(state, fields, exact, setup.region)})
 
+    writer, extra = None, {}
+    if "gravity" in setup.params:
+        from jaxsph.diagnostics import CSVWriter
+
+        # Energies and momentum every chunk, next to the snapshots. A collapse changes
+        # the neighbour numbers all the time: allow many re-allocations.
+        writer = CSVWriter(os.path.join(out, "energies.csv"), setup.params)
+        writer.write(plan.state, plan.run_kwargs.get("start_step", 0))
+        extra = {"on_chunk": writer, "max_reallocations": 400, "reallocate_at_outputs": False}
+
     start = time.perf_counter()
     result = simulate.run(setup.model, plan.state, setup.params,
                           output_times=plan.output_times, on_output=on_output,
                           on_snapshot=restart.SnapshotWriter(out, setup),
                           integrator=config.get("integrator", "rk2"),
-                          progress=args.progress, **plan.run_kwargs)
+                          progress=args.progress, **plan.run_kwargs, **extra)
     wall = time.perf_counter() - start
     print(f"{setup.name}: {setup.state.n} particles, {result.steps} steps, "
           f"{wall:.2f} s wall (compilation included); snapshots in {out}/")
+    if writer is not None:
+        e0 = writer.rows[0]["total"]
+        err = max(abs(r["total"] - e0) for r in writer.rows) / abs(e0)
+        print(f"energy: E0 = {e0:.6f}, E_end = {writer.rows[-1]['total']:.6f}, "
+              f"max |E - E0| / |E0| = {err:.3e} (energies.csv)")
     if table:
         print("L1 errors (volume-weighted, |x| < 0.5):")
         print(f"{'t':>8s} {'rho':>10s} {'v':>10s} {'P':>10s} {'u':>10s}")

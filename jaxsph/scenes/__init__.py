@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from jaxsph.scenes.base import Parameter, Scene, Setup
+from jaxsph.scenes.evrard import SCENES as _EVRARD
 from jaxsph.scenes.riemann import SCENES as _RIEMANN
 
-SCENES: dict[str, Scene] = dict(_RIEMANN)
+SCENES: dict[str, Scene] = {**_RIEMANN, **_EVRARD}
 
 
 def get_scene(name: str) -> Scene:
