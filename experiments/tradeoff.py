@@ -62,7 +62,9 @@ def knob_setup(problem: str, resolution: int, *, smoothing="variable", kernel="c
     terms = [hydro(kern, symmetrise=variable, grad_h=variable),
              get_viscosity(viscosity, kern, symmetrise=variable, switch=sw)]
     params = dict(setup.params)
-    f = lambda x: jnp.asarray(x, setup.state.position.dtype)
+    def f(x):
+        return jnp.asarray(x, setup.state.position.dtype)
+
     if sw is not None and sw.term is not None:
         terms.append(sw.term)
         params["viscosity"] = {**params["viscosity"],

@@ -186,7 +186,7 @@ def test_vacuum_generation():
 
     grad = jax.grad(loss)(0.4)
     assert bool(jnp.isfinite(grad))
-    grads = jax.grad(lambda l, r, g: loss_all(x, t, l, r, g), argnums=(0, 1, 2))(
+    grads = jax.grad(lambda lft, r, g: loss_all(x, t, lft, r, g), argnums=(0, 1, 2))(
         RiemannState(*map(jnp.asarray, left)), RiemannState(*map(jnp.asarray, right)), g)
     assert all(bool(jnp.isfinite(v)) for v in jax.tree_util.tree_leaves(grads))
 
@@ -314,7 +314,7 @@ def test_random_states_against_bisection():
     g = 5.0 / 3.0
     left, right = RiemannState(rho[0], vel[0], pre[0]), RiemannState(rho[1], vel[1], pre[1])
     p_all, _, vac_all = star_state(left, right, g, return_vacuum=True)   # broadcasting
-    p_vm, _ = jax.vmap(lambda l, r: star_state(l, r, g))(left, right)
+    p_vm, _ = jax.vmap(lambda lft, r: star_state(lft, r, g))(left, right)
     np.testing.assert_allclose(p_vm, p_all, rtol=1e-13)
     n_checked = 0
     for i in range(n):

@@ -11,8 +11,15 @@ from jaxsph.model import Model
 from jaxsph.physics.hydro import hydro
 from jaxsph.physics.term import Term, compose
 from jaxsph.scenes import build
-from jaxsph.simulate import (CFL, VISCOUS, NonFiniteError, TimeStepError, default_dt_min, run,
-                             timestep_report)
+from jaxsph.simulate import (
+    CFL,
+    VISCOUS,
+    NonFiniteError,
+    TimeStepError,
+    default_dt_min,
+    run,
+    timestep_report,
+)
 from jaxsph.space import Box
 from jaxsph.state import Rates, make_state
 

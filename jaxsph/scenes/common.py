@@ -12,9 +12,9 @@ import jax
 import jax.numpy as jnp
 
 from jaxsph.density import fixed_density
+from jaxsph.integrate import INTEGRATORS
 from jaxsph.kernels import KERNEL_NAMES, get_kernel
 from jaxsph.model import Model
-from jaxsph.integrate import INTEGRATORS
 from jaxsph.neighbours import get_search
 from jaxsph.physics.boundary import frozen
 from jaxsph.physics.conductivity import conductivity
