@@ -29,7 +29,10 @@ CASES = {
     "strong-shock": ("strong-shock", {}),
     "sod_no_viscosity": ("sod", {"alpha": 0.0, "beta": 0.0}),
     "rarefaction_no_viscosity": ("rarefaction", {"alpha": 0.0, "beta": 0.0}),
-    "strong-shock_no_viscosity": ("strong-shock", {"alpha": 0.0, "beta": 0.0}),
+    # Inviscid Problem 3 with variable h stops at the time-step floor (interpenetrating
+    # particles pair up, h falls to its floor): it is run with fixed h, the talk's version.
+    "strong-shock_no_viscosity": ("strong-shock", {"alpha": 0.0, "beta": 0.0,
+                                                   "smoothing": "fixed"}),
     "sod_equal_spacing": ("sod", {"setup": "equal-spacing"}),
 }
 
@@ -53,7 +56,10 @@ def main(argv=None):
     parser.add_argument("--cases", nargs="*", default=list(CASES))
     args = parser.parse_args(argv)
     RESULTS.mkdir(exist_ok=True)
-    table = {}
+    # Keep the cases not re-run this time (`--cases` runs a subset).
+    existing = RESULTS / "shock_tubes.json"
+    table = json.loads(existing.read_text()) if existing.exists() else {}
+    table = {case: table[case] for case in CASES if case in table}
     for case in args.cases:
         scene, overrides = CASES[case]
         setup, result, rows, wall = run_case(scene, overrides, args.resolution)
@@ -70,7 +76,10 @@ def main(argv=None):
              "(`python experiments/shock_tubes.py`). Wall time includes compilation.", "",
              "| case | particles | steps | wall [s] | t | L1 rho | L1 v | L1 P | L1 u |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for case, entry in table.items():
+    for case in CASES:
+        if case not in table:
+            continue
+        entry = table[case]
         for row in entry["l1"]:
             lines.append(f"| {case} | {entry['particles']} | {entry['steps']} | "
                          f"{entry['wall_s']:.1f} | {row['time']:.4g} | {row['density']:.3e} | "
