@@ -22,7 +22,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxsph.kernels import Kernel
-from jaxsph.physics.common import relative_velocity, symmetric_grad_w
+from jaxsph.physics.common import courant_dt, relative_velocity, symmetric_grad_w
 from jaxsph.physics.term import Term
 from jaxsph.state import Rates
 
@@ -73,13 +73,7 @@ def hydro(kernel: Kernel, *, symmetrise: bool = False, grad_h: bool = False) -> 
         safe_r = jnp.where(pairs.mask & (pairs.r > 0), pairs.r, 1.0)
         w_ij = jnp.where(pairs.mask, jnp.sum(v_ij * pairs.dx, axis=-1) / safe_r, 0.0)
         approach = jnp.max(jnp.maximum(-w_ij, 0.0), axis=1)
-        # double-where: a particle with no signal speed (P = 0 and nothing approaching) sets
-        # no limit, and the gradient stays finite (h / max(s, tiny) has derivative
-        # -h / tiny^2 = -inf there, and jnp.min's zero cotangent times inf is NaN).
-        signal = fields.sound_speed + approach
-        positive = signal > 0
-        dt_i = jnp.where(positive, fields.smoothing_length / jnp.where(positive, signal, 1.0),
-                         jnp.inf)
-        return params["timestep"]["cfl"] * jnp.min(dt_i)
+        return courant_dt(params["timestep"]["cfl"], fields.smoothing_length,
+                          fields.sound_speed + approach)
 
     return Term("hydro", rates_grad_h if grad_h else rates, max_dt)

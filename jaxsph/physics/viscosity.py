@@ -25,7 +25,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxsph.kernels import Kernel
-from jaxsph.physics.common import relative_velocity, symmetric_grad_w
+from jaxsph.physics.common import courant_dt, relative_velocity, symmetric_grad_w
 from jaxsph.physics.term import Term
 from jaxsph.state import Rates
 
@@ -117,11 +117,7 @@ def monaghan_viscosity(kernel: Kernel, *, symmetrise: bool = False, switch=None)
         mu, _ = _mu(state, fields, pairs, visc["epsilon"])
         c = fields.sound_speed
         signal = c + 1.2 * (visc["alpha"] * c + visc["beta"] * jnp.max(jnp.abs(mu), axis=1))
-        # double-where as in hydro.max_dt: no signal speed, no limit, finite gradient.
-        positive = signal > 0
-        dt_i = jnp.where(positive, fields.smoothing_length / jnp.where(positive, signal, 1.0),
-                         jnp.inf)
-        return params["timestep"]["cfl"] * jnp.min(dt_i)
+        return courant_dt(params["timestep"]["cfl"], fields.smoothing_length, signal)
 
     return Term("viscosity", rates, max_dt)
 
@@ -151,10 +147,7 @@ def signal_viscosity(kernel: Kernel, *, symmetrise: bool = False, switch=None) -
         v_sig, _, _ = signal_speed(state, fields, pairs)
         # An isolated particle (no partner) still has its own sound speed as a signal.
         v_max = jnp.maximum(jnp.max(v_sig, axis=1), fields.sound_speed)
-        positive = v_max > 0
-        dt_i = jnp.where(positive, fields.smoothing_length / jnp.where(positive, v_max, 1.0),
-                         jnp.inf)
-        return params["timestep"]["cfl"] * jnp.min(dt_i)
+        return courant_dt(params["timestep"]["cfl"], fields.smoothing_length, v_max)
 
     return Term("viscosity", rates, max_dt)
 
