@@ -23,6 +23,9 @@ import numpy as np
 
 from jaxsph.integrate import get_integrator
 from jaxsph.model import Model, evaluate
+from jaxsph.physics import gravity as _gravity
+from jaxsph.physics import hydro as _hydro
+from jaxsph.physics import viscosity as _viscosity
 from jaxsph.validate import check_params, check_run_setup, check_state
 
 # The physics dt may not fall below DT_MIN_RELATIVE * (t_end - t_0), nor below
@@ -191,33 +194,15 @@ def describe_non_finite(state, step: int, prev_time: float | None = None) -> str
 # ---------------------------------------------------------------------------------------
 # Per-criterion time-step limits, evaluated on the host when the floor trips.
 
-def _viscous_mu(state, fields, pairs, epsilon):
-    """mu_ij [n, k] of Monaghan (1992) for approaching pairs (0 otherwise)."""
-    v_ij = jnp.where(pairs.mask[..., None],
-                     state.velocity[:, None, :] - state.velocity[pairs.j], 0.0)
-    vr = jnp.sum(v_ij * pairs.dx, axis=-1)
-    h = fields.smoothing_length
-    h_ij = 0.5 * (h[:, None] + h[pairs.j])
-    approaching = pairs.mask & (vr < 0)
-    return jnp.where(approaching, h_ij * vr / (pairs.r**2 + epsilon * h_ij**2), 0.0)
-
-
-CFL = "CFL (C_CFL h / (c + v_approach))"
-VISCOUS = "viscous signal (C_CFL h / v_sig)"
-ACCELERATION = "acceleration (C_acc sqrt(eps / |a|))"
+CFL, VISCOUS, ACCELERATION = _hydro.CFL, _viscosity.VISCOUS, _gravity.ACCELERATION
 
 
 def timestep_report(model: Model, state, nbrs, params) -> dict:
     """Per-particle time-step limits of every criterion the model's terms use.
 
-    Re-derives, particle by particle, the limits that the terms only return as a minimum
-    (physics/hydro.py, viscosity.py, gravity.py):
-      CFL:            dt_i = C_CFL h_i / (c_i + max_j approach speed_ij)  (term "hydro")
-      viscous signal: dt_i = C_CFL h_i / (c_i + 1.2 (alpha c_i + beta max_j |mu_ij|))
-                                                            (term "viscosity", Monaghan 1992)
-      acceleration:   dt_i = C_acc sqrt(eps / |a_i|)                     (term "gravity")
-    Terms the report does not know are evaluated as a whole through their `max_dt`
-    when the composed term exposes them as `parts`.
+    The limits are the terms' own `dt_limits` (physics/term.py), the same formulas the
+    step takes its minimum of: CFL (hydro), viscous signal (viscosity, either form),
+    acceleration (gravity); a term with only a `max_dt` is listed as "term NAME".
 
     Returns:
       {criterion: {"dt": float, "particle": int, "limits": np.ndarray [n]}} plus
@@ -225,64 +210,24 @@ def timestep_report(model: Model, state, nbrs, params) -> dict:
     """
     from jaxsph.neighbours import make_pairs
 
-    if hasattr(model.search, "update_h"):     # as in model.evaluate
-        nbrs = model.search.update_h(state.position, model.radius(state), nbrs,
-                                     state.smoothing_length)
-    else:
-        nbrs = model.search.update(state.position, model.radius(state), nbrs)
+    nbrs = model.search.update_h(state.position, model.radius(state), nbrs,
+                                 state.smoothing_length)
     pairs = make_pairs(state.position, nbrs, model.displacement_fn)
     fields = model.fields_fn(state, pairs, params)
     dt_max = model.term.max_dt(state, fields, pairs, params)
-    names = model.term.name.split("+")
-    cfl = params["timestep"]["cfl"]
-    tiny = jnp.finfo(fields.sound_speed.dtype).tiny
-    h, c = fields.smoothing_length, fields.sound_speed
-    limits = {}
-    if "hydro" in names:
-        # physics/hydro.py: the sound speed plus the fastest pairwise approach speed.
-        v_ij = jnp.where(pairs.mask[..., None],
-                         state.velocity[:, None, :] - state.velocity[pairs.j], 0.0)
-        safe_r = jnp.where(pairs.mask & (pairs.r > 0), pairs.r, 1.0)
-        w_ij = jnp.where(pairs.mask, jnp.sum(v_ij * pairs.dx, axis=-1) / safe_r, 0.0)
-        approach = jnp.max(jnp.maximum(-w_ij, 0.0), axis=1)
-        limits[CFL] = cfl * h / jnp.maximum(c + approach, tiny)
-    if "viscosity" in names and "viscosity" in params:
-        visc = params["viscosity"]
-        mu = _viscous_mu(state, fields, pairs, visc["epsilon"])
-        signal = c + 1.2 * (visc["alpha"] * c + visc["beta"] * jnp.max(jnp.abs(mu), axis=1))
-        limits[VISCOUS] = cfl * h / jnp.maximum(signal, tiny)
-    if "gravity" in names and "gravity" in params:
-        from jaxsph.physics.gravity import DEFAULT_C_ACC, accelerations
-
-        grav = params["gravity"]
-        acc = accelerations(state.position, state.mass, grav["G"], grav["softening"])
-        a = jnp.sqrt(jnp.sum(acc * acc, axis=-1))
-        c_acc = params["timestep"].get("c_acc", DEFAULT_C_ACC)
-        limits[ACCELERATION] = jnp.where(
-            a > tiny, c_acc * jnp.sqrt(grav["softening"] / jnp.maximum(a, tiny)), jnp.inf)
+    if model.term.dt_limits is not None:
+        limits = model.term.dt_limits(state, fields, pairs, params)
+    elif model.term.max_dt is not None:
+        limits = {f"term {model.term.name}": jnp.broadcast_to(dt_max, state.mass.shape)}
+    else:
+        limits = {}
     report = {}
     for name, value in limits.items():
         value = np.asarray(value)
-        i = int(np.nanargmin(np.where(np.isnan(value), np.inf, value)))
-        report[name] = {"dt": float(value[i]), "particle": i, "limits": value}
-    for part in getattr(model.term, "parts", ()):
-        if part.name not in ("hydro", "viscosity", "gravity") and part.max_dt is not None:
-            report[f"term {part.name}"] = {
-                "dt": float(part.max_dt(state, fields, pairs, params)), "particle": None,
-                "limits": None}
-    known = [v["dt"] for v in report.values()]
-    if not known or not np.isclose(min(known), float(dt_max), rtol=1e-9, atol=0.0):
-        # A term form whose per-particle limit is not re-derived here (e.g. another
-        # viscosity): find the limiting particle from the gradient of the model's own
-        # minimum, which jnp.min routes to the argmin (plus its pair partners, weaker).
-        def limit(h):
-            return model.term.max_dt(state, fields.replace(smoothing_length=h), pairs, params)
-
-        grad = np.abs(np.asarray(jax.grad(limit)(fields.smoothing_length)))
-        i = int(np.argmax(np.where(np.isfinite(grad), grad, -1.0)))
-        others = [k for k in names if k != "hydro"] or names
-        report[f"term {'+'.join(others)} (limit of the whole term)"] = {
-            "dt": float(dt_max), "particle": i, "limits": None}
+        i = int(np.argmin(np.where(np.isnan(value), np.inf, value)))
+        uniform = name.startswith("term ") and np.all(value == value[i])
+        report[name] = {"dt": float(value[i]), "particle": None if uniform else i,
+                        "limits": None if uniform else value}
     report["dt_max"] = float(dt_max)
     report["fields"] = fields
     return report
@@ -323,26 +268,29 @@ def default_dt_min(t0: float, t_end: float, dtype) -> float:
     return max(DT_MIN_RELATIVE * (t_end - t0), DT_MIN_ULPS * ulp)
 
 
-def _grow(reallocations: int) -> float:
-    return 1.5 ** min(reallocations, 8) if reallocations else 1.0
+def _grow(retries: int) -> float:
+    return 1.5 ** min(retries, 8) if retries else 1.0
 
 
-def allocate(model: Model, state, reallocations: int = 0):
-    """Host: the neighbour list `run` uses for `state` after `reallocations` overflows
-    (the head-room grows 1.5x per overflow, at most 1.5^8). Deterministic in
-    (state, reallocations), which is what makes restarts bit for bit."""
-    if not reallocations:
-        return model.allocate(state)
-    return _reallocate(model, state.position, np.asarray(model.radius(state)),
-                       state.smoothing_length, reallocations)
+def allocate(model: Model, state):
+    """Host: the neighbour list `run` uses for `state` at the start of a run and at each
+    output (`reallocate_at_outputs`): a fresh allocation, deterministic in `state` alone,
+    which is what makes restarts bit for bit."""
+    return model.allocate(state)
 
 
-def _reallocate(model: Model, position, radius, smoothing_length, reallocations: int):
-    # Like Model.allocate: searches with per-particle radii also get h (allocate_h).
+def _reallocate(model: Model, position, radius, smoothing_length, retries: int,
+                previous=None):
+    """Host: a list after an overflow. The head-room grows 1.5x per consecutive overflow of
+    the same chunk (`retries`, at most 1.5^8) and, for searches that support it, no
+    capacity shrinks below `previous` (the overflowed list): in a long evolving run (a
+    collapse) the capacities converge and the chunk stops recompiling, while head-room does
+    not compound over hundreds of unrelated overflows."""
     search = model.search
     if hasattr(search, "allocate_h"):
-        return search.allocate_h(position, radius, smoothing_length, grow=_grow(reallocations))
-    return search.allocate(position, radius, grow=_grow(reallocations))
+        return search.allocate_h(position, radius, smoothing_length, grow=_grow(retries),
+                                 previous=previous)
+    return search.allocate(position, radius, grow=_grow(retries))
 
 
 def run(model: Model, state, params, *, output_times: Sequence[float],
@@ -367,7 +315,9 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
       on_snapshot: called as on_snapshot(index, state, fields, info) at each output time,
         info = {"step", "output_index", "reallocations", "time"}: what a restart needs.
       progress: show a tqdm progress bar.
-      max_reallocations: stop after this many neighbour-list overflows.
+      max_reallocations: stop when one chunk overflows its neighbour list this many times
+        in a row (each retry re-allocates with 1.5x more head-room); overflows of
+        different chunks (a structure that keeps changing) do not add up.
       dt_min: floor on the physics time step (TimeStepError below it); default
         `default_dt_min(t0, t_end, dtype)`; 0 switches it off.
       reallocate_at_outputs: re-allocate the neighbour list from each output state, so
@@ -398,7 +348,8 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
     chunk = make_chunk(model, steps_per_chunk, integrator)
     fields_fn = make_fields(model)
     steps, reallocations, outputs = int(start_step), int(start_reallocations), []
-    nbrs = allocate(model, state, reallocations)
+    nbrs = allocate(model, state)
+    retries = 0
     floor = jnp.asarray(dt_min, state.time.dtype)
     bar = None
     if progress:
@@ -412,15 +363,17 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
                 new_state, new_nbrs, taken, _, info = chunk(state, nbrs, params, target, floor)
                 if bool(new_nbrs.did_overflow):
                     reallocations += 1
-                    if reallocations - start_reallocations > max_reallocations:
-                        raise RuntimeError("neighbour list keeps overflowing after "
-                                           f"{max_reallocations} re-allocations")
-                    # Size the list for where the overflow happened, with growing head-room
-                    # so that a retry cannot overflow at the same place again.
+                    retries += 1
+                    if retries > max_reallocations:
+                        raise RuntimeError("neighbour list keeps overflowing: one chunk "
+                                           f"overflowed {max_reallocations} times in a row")
+                    # Size the list for where the overflow happened, with head-room growing
+                    # per retry so that a retry cannot overflow at the same place again.
                     radius = max(float(model.radius(state)), float(model.radius(new_state)))
                     nbrs = _reallocate(model, new_state.position, radius,
-                                       new_state.smoothing_length, reallocations)
+                                       new_state.smoothing_length, retries, nbrs)
                     continue
+                retries = 0
                 steps += int(taken)
                 if not bool(_finite(new_state)):
                     message = describe_non_finite(new_state, steps, float(info["prev_time"]))
@@ -450,7 +403,7 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
                                                    "reallocations": reallocations,
                                                    "time": float(state.time)})
             if reallocate_at_outputs and local + 1 < len(times):
-                nbrs = allocate(model, state, reallocations)
+                nbrs = allocate(model, state)
     finally:
         if bar is not None:
             bar.close()

@@ -110,18 +110,20 @@ def test_time_step_floor_names_cfl_and_the_particle():
     assert np.argmin(limits) == 7
 
 
-def test_time_step_floor_names_viscous_signal_and_the_particle():
+@pytest.mark.parametrize("viscosity", ["monaghan", "signal"])
+def test_time_step_floor_names_viscous_signal_and_the_particle(viscosity):
     """Pass criterion: one particle rushing at 1e4 into its right neighbour -> the viscous
-    signal (beta mu) sets dt; the message names that criterion and the pair (9 or 10)."""
-    setup = build("sod", resolution=64, smoothing="fixed")
+    signal (beta mu, or v_sig of Monaghan 1997) sets dt; the message names that criterion
+    and the pair (9 or 10), from the term's own per-particle limits."""
+    setup = build("sod", resolution=64, smoothing="fixed", viscosity=viscosity)
     fast = setup.state.replace(velocity=setup.state.velocity.at[9, 0].set(1e4))
     with pytest.raises(TimeStepError, match=r"limiting criterion: viscous signal .* at particle "
                                             r"ID (9|10) .*other criteria: CFL") as info:
         run(setup.model, fast, setup.params, output_times=[0.01], dt_min=1e-5)
     report = info.value.report
-    # The model's own minimum is the viscous limit re-derived per particle.
-    np.testing.assert_allclose(report["dt_max"],
-                               report[VISCOUS]["dt"], rtol=1e-12)
+    # The model's own minimum is the viscous limit, particle by particle.
+    np.testing.assert_allclose(report["dt_max"], report[VISCOUS]["dt"], rtol=1e-12)
+    assert int(np.argmin(report[VISCOUS]["limits"])) in (9, 10)
 
 
 def test_default_floor_and_bad_floor():

@@ -199,6 +199,28 @@ def test_tree_overflow_is_flagged_and_reallocation_is_exact():
     assert list_pairs(again.idx, x, reach, box) == brute_pairs(x, reach, box)
 
 
+def test_reallocation_with_previous_never_shrinks_capacities():
+    """After an overflow the run loop passes the old list as `previous`: the new list keeps
+    at least its capacities (static shapes converge, no recompilation), and stays exact."""
+    box = Box((0.0,) * 3, (1.0,) * 3, True)
+    n = 800
+    x = uniform(n, 3, seed=9)
+    search = tree(box)
+    wide = search.allocate(jnp.asarray(x), 0.2, smoothing_length=jnp.full(n, 0.1))
+    narrow = search.allocate(jnp.asarray(x), 0.1, smoothing_length=jnp.full(n, 0.05),
+                             previous=wide)
+    assert narrow.capacity >= wide.capacity
+    assert narrow.inner.levels == wide.inner.levels
+    assert all(c >= o for c, o in zip(narrow.inner.level_capacity, wide.inner.level_capacity))
+    reach = np.full(n, 0.1)
+    assert list_pairs(narrow.idx, x, reach, box) == brute_pairs(x, reach, box)
+    box1 = Box((-1.0,), (1.0,), True)
+    x1 = np.linspace(-1, 1, 400, endpoint=False)[:, None]
+    s1 = sorted_1d(box1)
+    wide1 = s1.allocate(jnp.asarray(x1), 0.08)
+    assert s1.allocate(jnp.asarray(x1), 0.02, previous=wide1).capacity == wide1.capacity
+
+
 def test_sorted_1d_overflow_is_flagged():
     box = Box((-1.0,), (1.0,), True)
     x = np.linspace(-1, 1, 400, endpoint=False)[:, None]

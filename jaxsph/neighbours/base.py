@@ -66,10 +66,15 @@ class Search(NamedTuple):
     variable_h: bool = False
 
     def allocate_h(self, position, radius, smoothing_length=None, *,
-                   grow: float = 1.0) -> NeighbourList:
-        """Host: `allocate`, passing `smoothing_length` [n] when the search uses it."""
-        if self.variable_h and smoothing_length is not None:
-            return self.allocate(position, radius, grow=grow, smoothing_length=smoothing_length)
+                   grow: float = 1.0, previous: NeighbourList | None = None) -> NeighbourList:
+        """Host: `allocate`, passing `smoothing_length` [n] when the search uses it, and
+        `previous` (the list being replaced: capacities never shrink below it) to the
+        searches that keep capacities monotone (those with variable_h)."""
+        if self.variable_h:
+            extra = {} if previous is None else {"previous": previous}
+            if smoothing_length is not None:
+                extra["smoothing_length"] = smoothing_length
+            return self.allocate(position, radius, grow=grow, **extra)
         return self.allocate(position, radius, grow=grow)
 
     def update_h(self, position, radius, nbrs, smoothing_length=None) -> NeighbourList:

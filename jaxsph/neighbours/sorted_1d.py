@@ -85,11 +85,16 @@ def sorted_1d(box: Box, *, skin: float = 0.25, capacity_multiplier: float = 1.25
             return radius
         return radius * smoothing_length / jnp.max(smoothing_length)
 
-    def allocate(position, radius, *, grow: float = 1.0, smoothing_length=None):
+    def allocate(position, radius, *, grow: float = 1.0, smoothing_length=None,
+                 previous=None):
+        """Host: a list with head-room `grow`; never narrower than `previous` (a list this
+        one replaces after an overflow), so that re-allocations stop recompiling."""
         n = position.shape[0]
         radius = np.broadcast_to(np.asarray(radii(radius, smoothing_length), np.float64), (n,))
         need = _one_sided_counts(position[:, 0], radius * (1.0 + skin), box)
         w = max(1, math.ceil(need * capacity_multiplier * grow) + 1)
+        if previous is not None:
+            w = max(w, previous.capacity // 2)
         if 2 * (w + 1) >= n:
             raise ValueError(
                 f"sorted_1d needs a window of {w} particles on each side but there are only "

@@ -332,7 +332,8 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
     rows_jit = jax.jit(lambda cand, n, k, chunk: scatter_rows(*cand, n, k, chunk),
                        static_argnums=(1, 2, 3))
 
-    def allocate(position, radius, *, grow: float = 1.0, smoothing_length=None):
+    def allocate(position, radius, *, grow: float = 1.0, smoothing_length=None,
+                 previous=None):
         """Host: measure every capacity for `position` and build a list with head-room.
 
         Args:
@@ -340,6 +341,9 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
           radius: [] the largest search radius (support * max h).
           grow: extra head-room factor (the run loop raises it on repeated overflow).
           smoothing_length: [n] h, or None for one radius for all particles.
+          previous: a tree list this one replaces (after an overflow): no capacity shrinks
+            below it, so repeated re-allocations converge to one set of static shapes and
+            the step stops recompiling.
         Returns:
           NeighbourList with idx [n, k] padded with n.
         """
@@ -361,6 +365,9 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
         built = per_particle_radius(position, radius, smoothing_length) * (1.0 + skin)
         order, slot, n_leaves = (np.asarray(v) for v in leaf_slots_jit(position))
         levels = max(0, math.ceil(math.log2(max(1.0, int(n_leaves) * mult))))
+        old = previous.inner if previous is not None else None
+        if old is not None:
+            levels = max(levels, old.levels)
         # Host (numpy) copy of the node boxes, to measure the pair count at every level.
         slot_index = np.full((2**levels) * B, n, np.int32)
         slot_index[slot] = order
@@ -370,13 +377,19 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
         pairs, counts = measure_walk(node_levels(pos_s, rad_s, real, levels, np))
         level_capacity = [min(4**lev, max(8, math.ceil(c * mult)))
                           for lev, c in zip(schedule(levels), counts)]
+        if old is not None and old.levels == levels:
+            level_capacity = [max(c, o) for c, o in zip(level_capacity, old.level_capacity)]
         chunk = max(1, min(64, pairs.shape[0]))
+        if old is not None and old.levels == levels:
+            chunk = max(chunk, old.chunk)
         # the leaf pairs are processed in chunks of `chunk`
         level_capacity[-1] = -(-level_capacity[-1] // chunk) * chunk
         data = TreeData(reference_radius=built, level_capacity=tuple(level_capacity),
                         block_size=B, levels=levels, chunk=chunk)
         cand, total, overflow = candidates_jit(position, built, data)
         k = int(min(max(n - 1, 1), max(1, math.ceil(int(jnp.max(total)) * mult))))
+        if previous is not None:
+            k = max(k, previous.capacity)
         return NeighbourList(
             idx=rows_jit(cand, n, k, chunk), did_overflow=overflow,
             reference_position=position, cutoff=jnp.max(built), inner=data)

@@ -32,4 +32,4 @@ def frozen(term: Term, mask) -> Term:
                       for k, v in r.extra.items()})
 
     # Buffer particles carry the undisturbed states, so the global limit is unchanged.
-    return Term(term.name, rates, term.max_dt)
+    return Term(term.name, rates, term.max_dt, term.dt_limits)

@@ -24,13 +24,13 @@ def relative_velocity(velocity, pairs: Pairs):
 
 
 
-def courant_dt(cfl, smoothing_length, signal):
-    """C_CFL min_i h_i / s_i over particles with a signal speed s_i > 0: [].
+def courant_limits(cfl, smoothing_length, signal):
+    """Per-particle C_CFL h_i / s_i: [n], inf where the signal speed s_i is 0.
 
     Double-where: a particle with no signal speed (P = 0 and nothing approaching) sets no
     limit, and the gradient stays finite (h / max(s, tiny) would have derivative -inf
     there, and jnp.min's zero cotangent times inf is NaN).
     """
     positive = signal > 0
-    dt_i = jnp.where(positive, smoothing_length / jnp.where(positive, signal, 1.0), jnp.inf)
-    return cfl * jnp.min(dt_i)
+    return cfl * jnp.where(positive, smoothing_length / jnp.where(positive, signal, 1.0),
+                           jnp.inf)

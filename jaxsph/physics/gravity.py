@@ -22,12 +22,13 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxsph.physics.term import Term
+from jaxsph.physics.term import Term, limited_term
 from jaxsph.state import Rates
 
 DEFAULT_TILE = 512
 DEFAULT_TARGET_TILE = 256
 DEFAULT_C_ACC = 0.25
+ACCELERATION = "acceleration (C_acc sqrt(eps / |a|))"
 
 
 def softened_g(u, softening, inv_r3=None):
@@ -181,13 +182,14 @@ def gravity(*, tile: int = DEFAULT_TILE) -> Term:
     def rates(state, fields, pairs, params):
         return Rates(_acc(state, params), jnp.zeros_like(state.internal_energy), {})
 
-    def max_dt(state, fields, pairs, params):
+    def dt_limits(state, fields, pairs, params):
         acc = _acc(state, params)
-        a2 = jnp.max(jnp.sum(acc * acc, axis=-1))
+        a2 = jnp.sum(acc * acc, axis=-1)
         tiny = jnp.finfo(acc.dtype).tiny
         c_acc = params["timestep"].get("c_acc", DEFAULT_C_ACC)
         eps = jnp.asarray(params["gravity"]["softening"], acc.dtype)
         # sqrt(eps / |a|) = (eps^2 / |a|^2)^(1/4); inf when there is no acceleration.
-        return jnp.where(a2 > tiny, c_acc * (eps**2 / jnp.maximum(a2, tiny)) ** 0.25, jnp.inf)
+        return {ACCELERATION: jnp.where(
+            a2 > tiny, c_acc * (eps**2 / jnp.maximum(a2, tiny)) ** 0.25, jnp.inf)}
 
-    return Term("gravity", rates, max_dt)
+    return limited_term("gravity", rates, dt_limits)

@@ -22,9 +22,11 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxsph.kernels import Kernel
-from jaxsph.physics.common import courant_dt, relative_velocity, symmetric_grad_w
-from jaxsph.physics.term import Term
+from jaxsph.physics.common import courant_limits, relative_velocity, symmetric_grad_w
+from jaxsph.physics.term import Term, limited_term
 from jaxsph.state import Rates
+
+CFL = "CFL (C_CFL h / (c + v_approach))"
 
 
 def hydro(kernel: Kernel, *, symmetrise: bool = False, grad_h: bool = False) -> Term:
@@ -65,7 +67,7 @@ def hydro(kernel: Kernel, *, symmetrise: bool = False, grad_h: bool = False) -> 
         du = a * jnp.sum(m_j * jnp.sum(v_ij * grad_i, axis=-1), axis=1)
         return Rates(acc, du, {})
 
-    def max_dt(state, fields, pairs, params):
+    def dt_limits(state, fields, pairs, params):
         # Courant condition with the pairwise approach speed added to c_i: without it an
         # inviscid run (alpha = beta = 0) lets particles cross within one step where a cold
         # gas is hit by a fast flow (Problem 3: c = 0.12 against v ~ 20).
@@ -73,7 +75,7 @@ def hydro(kernel: Kernel, *, symmetrise: bool = False, grad_h: bool = False) -> 
         safe_r = jnp.where(pairs.mask & (pairs.r > 0), pairs.r, 1.0)
         w_ij = jnp.where(pairs.mask, jnp.sum(v_ij * pairs.dx, axis=-1) / safe_r, 0.0)
         approach = jnp.max(jnp.maximum(-w_ij, 0.0), axis=1)
-        return courant_dt(params["timestep"]["cfl"], fields.smoothing_length,
-                          fields.sound_speed + approach)
+        return {CFL: courant_limits(params["timestep"]["cfl"], fields.smoothing_length,
+                                    fields.sound_speed + approach)}
 
-    return Term("hydro", rates_grad_h if grad_h else rates, max_dt)
+    return limited_term("hydro", rates_grad_h if grad_h else rates, dt_limits)

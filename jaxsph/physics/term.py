@@ -7,6 +7,11 @@ compiled step (SWIFT's `none` flavour; diffrax `MultiTerm`).
 
 rates(state, fields, pairs, params) -> Rates
 max_dt(state, fields, pairs, params) -> [] or None
+dt_limits(state, fields, pairs, params) -> {criterion: [n] per-particle dt} or None
+
+A term that limits the step through named per-particle criteria is built with
+`limited_term`: its max_dt is the minimum of its `dt_limits`, so the step and the report
+that names the limiting particle (simulate.timestep_report) come from one formula.
 """
 
 from __future__ import annotations
@@ -22,6 +27,18 @@ class Term(NamedTuple):
     name: str
     rates: Callable
     max_dt: Optional[Callable] = None
+    dt_limits: Optional[Callable] = None
+
+
+def limited_term(name: str, rates: Callable, dt_limits: Callable) -> Term:
+    """A Term whose max_dt is min over particles and criteria of `dt_limits` (a dict of
+    [n] arrays, inf where a particle sets no limit)."""
+
+    def max_dt(state, fields, pairs, params):
+        limits = dt_limits(state, fields, pairs, params)
+        return jnp.min(jnp.stack([jnp.min(v) for v in limits.values()]))
+
+    return Term(name, rates, max_dt, dt_limits)
 
 
 def compose(*terms: Term) -> Term:
@@ -42,4 +59,16 @@ def compose(*terms: Term) -> Term:
             return jnp.asarray(jnp.inf, state.position.dtype)
         return jnp.min(jnp.stack(limits))
 
-    return Term("+".join(names), rates, max_dt)
+    def dt_limits(state, fields, pairs, params):
+        """Every term's named per-particle limits; a term with a max_dt but no
+        dt_limits appears as "term NAME" with its minimum broadcast to all particles."""
+        out = {}
+        for t in terms:
+            if t.dt_limits is not None:
+                out.update(t.dt_limits(state, fields, pairs, params))
+            elif t.max_dt is not None:
+                out[f"term {t.name}"] = jnp.broadcast_to(
+                    t.max_dt(state, fields, pairs, params), state.mass.shape)
+        return out
+
+    return Term("+".join(names), rates, max_dt, dt_limits)

@@ -25,11 +25,12 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxsph.kernels import Kernel
-from jaxsph.physics.common import courant_dt, relative_velocity, symmetric_grad_w
-from jaxsph.physics.term import Term
+from jaxsph.physics.common import courant_limits, relative_velocity, symmetric_grad_w
+from jaxsph.physics.term import Term, limited_term
 from jaxsph.state import Rates
 
 VISCOSITY_FORMS = ("monaghan", "signal")
+VISCOUS = "viscous signal (C_CFL h / v_sig)"
 
 
 def _mu(state, fields, pairs, epsilon):
@@ -112,14 +113,15 @@ def monaghan_viscosity(kernel: Kernel, *, symmetrise: bool = False, switch=None)
             pi_ij = s_ij * pi_ij
         return _viscous_rates(kernel, symmetrise, state, fields, pairs, pi_ij, v_ij)
 
-    def max_dt(state, fields, pairs, params):
+    def dt_limits(state, fields, pairs, params):
         visc = params["viscosity"]
         mu, _ = _mu(state, fields, pairs, visc["epsilon"])
         c = fields.sound_speed
         signal = c + 1.2 * (visc["alpha"] * c + visc["beta"] * jnp.max(jnp.abs(mu), axis=1))
-        return courant_dt(params["timestep"]["cfl"], fields.smoothing_length, signal)
+        return {VISCOUS: courant_limits(params["timestep"]["cfl"], fields.smoothing_length,
+                                        signal)}
 
-    return Term("viscosity", rates, max_dt)
+    return limited_term("viscosity", rates, dt_limits)
 
 
 def signal_viscosity(kernel: Kernel, *, symmetrise: bool = False, switch=None) -> Term:
@@ -143,13 +145,14 @@ def signal_viscosity(kernel: Kernel, *, symmetrise: bool = False, switch=None) -
             pi_ij = s_ij * pi_ij
         return _viscous_rates(kernel, symmetrise, state, fields, pairs, pi_ij, v_ij)
 
-    def max_dt(state, fields, pairs, params):
+    def dt_limits(state, fields, pairs, params):
         v_sig, _, _ = signal_speed(state, fields, pairs)
         # An isolated particle (no partner) still has its own sound speed as a signal.
         v_max = jnp.maximum(jnp.max(v_sig, axis=1), fields.sound_speed)
-        return courant_dt(params["timestep"]["cfl"], fields.smoothing_length, v_max)
+        return {VISCOUS: courant_limits(params["timestep"]["cfl"], fields.smoothing_length,
+                                        v_max)}
 
-    return Term("viscosity", rates, max_dt)
+    return limited_term("viscosity", rates, dt_limits)
 
 
 def get_viscosity(form: str, kernel: Kernel, *, symmetrise: bool = False, switch=None) -> Term:
