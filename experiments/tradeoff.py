@@ -8,8 +8,8 @@ Writes experiments/results/tradeoff.{json,md,png}.
     python experiments/tradeoff.py            # full sweep (~10 min on a quiet 2-core box)
     python experiments/tradeoff.py --quick    # small sweep (~2 min)
 
-Knobs are assembled from the public pieces (Model + compose), so this runs before the
-scene parameters exist in jaxsph.scenes.common.
+Knobs are scene parameters (jaxsph.scenes.common.hydro_parameters), so each setting is
+exactly what `jaxsph run PROBLEM --set knob=value` runs.
 """
 
 from __future__ import annotations
@@ -29,11 +29,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph import analysis, simulate
-from jaxsph.physics.conductivity import conductivity
-from jaxsph.physics.hydro import hydro
-from jaxsph.physics.switches import get_switch, init_extra, switch_params
-from jaxsph.physics.term import compose
-from jaxsph.physics.viscosity import get_viscosity
 from jaxsph.scenes import build
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
@@ -43,41 +38,21 @@ PYSPH = {"sod": (1.74e-3, "tsph", 1280), "rarefaction": (4.9e-3, "adke", 400),
          "strong-shock": (4.5e-2, "tsph", 400)}
 
 RUN_LIMIT_S = 300.0  # a run slower than this is recorded as failed (stalled or too slow)
+# The reference row ("core default"): the core's first default, constant-alpha Monaghan
+# viscosity; the scenes' default since issue 8 is the row "eta=1.0,switch=cullen-dehnen".
 DEFAULT_KNOBS = dict(smoothing="variable", kernel="cubic", viscosity="monaghan", switch="none",
-                     alpha_u=0.0, integrator="rk2", dtype="float64", cfl=0.3, eta=1.2, alpha=1.0)
+                     alpha_u=0.0, integrator="rk2", dtype="float64", cfl=0.3, eta=1.2, alpha=1.0,
+                     alpha_min=0.1, decay=0.1)
 
 
-def knob_setup(problem: str, resolution: int, *, smoothing="variable", kernel="cubic",
-               viscosity="monaghan", switch="none", alpha_u=0.0, integrator="rk2",
-               dtype="float64", cfl=0.3, alpha=1.0, alpha_min=0.1, decay=0.1, eta=1.2,
-               beta=None):
-    """(setup, integrator) with the knobs applied to the scene's Model, params and state."""
-    setup = build(problem, resolution=resolution, smoothing=smoothing, kernel=kernel,
-                  dtype=dtype, cfl=cfl, alpha=alpha,
-                  beta=2.0 * alpha if beta is None else beta, eta=eta)
-    model = setup.model
-    kern = model.kernel
-    variable = smoothing == "variable"
-    sw = get_switch(switch, kern)
-    terms = [hydro(kern, symmetrise=variable, grad_h=variable),
-             get_viscosity(viscosity, kern, symmetrise=variable, switch=sw)]
-    params = dict(setup.params)
-    def f(x):
-        return jnp.asarray(x, setup.state.position.dtype)
-
-    if sw is not None and sw.term is not None:
-        terms.append(sw.term)
-        params["viscosity"] = {**params["viscosity"],
-                               **{k: f(v) for k, v in switch_params(alpha_min=alpha_min,
-                                                                    decay=decay).items()}}
-    if alpha_u > 0:
-        terms.append(conductivity(kern))
-        params["conductivity"] = {"alpha_u": f(alpha_u)}
-    model = type(model)(kernel=kern, box=model.box, fields_fn=model.fields_fn,
-                        term=compose(*terms), search=model.search, radius_fn=model.radius_fn)
-    state = init_extra(sw, setup.state, alpha)
-    setup.model, setup.params, setup.state = model, params, state
-    return setup, integrator
+def knob_setup(problem: str, resolution: int, *, beta=None, **knobs):
+    """(setup, integrator): the scene built with the knobs (scene parameters; unknown names
+    raise ValueError). Knobs not given take DEFAULT_KNOBS (the core's first default, the
+    reference row of the tables), beta defaults to 2 alpha."""
+    knobs = {**DEFAULT_KNOBS, **knobs}
+    knobs["beta"] = 2.0 * knobs["alpha"] if beta is None else beta
+    setup = build(problem, resolution=resolution, **knobs)
+    return setup, setup.config["integrator"]
 
 
 def timed_run(setup, integrator, t_end):

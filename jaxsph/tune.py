@@ -43,7 +43,8 @@ def riemann_setup(name: str, *, resolution: int = 100, alpha: float = 1.0, beta:
                   neighbours: str | None = None):
     """The `jaxsph.scenes` Setup of SPEC Problem `name` (in PROBLEMS) for tuning.
 
-    Fixed smoothing length (one h), equal-mass tube; the neighbour search defaults to
+    Fixed smoothing length (one h = 1.2 x the sparse spacing), no viscosity switch,
+    equal-mass tube; the neighbour search defaults to
     all_pairs for small tubes (a sorted window would be as wide as the tube) and to
     sorted_1d otherwise. dtype defaults to float64 when x64 is enabled.
     """
@@ -55,8 +56,10 @@ def riemann_setup(name: str, *, resolution: int = 100, alpha: float = 1.0, beta:
         dtype = "float64" if jax.config.read("jax_enable_x64") else "float32"
     if neighbours is None:
         neighbours = "all_pairs" if resolution < 250 else "auto"
+    # The constant-alpha Monaghan (1992) viscosity of the SPEC (no switch), eta = 1.2: the
+    # quantity tuned is that alpha, not a switch's alpha_max.
     overrides = dict(resolution=resolution, smoothing="fixed", alpha=alpha, beta=beta,
-                     epsilon=epsilon, dtype=dtype, neighbours=neighbours)
+                     epsilon=epsilon, dtype=dtype, neighbours=neighbours, switch="none", eta=1.2)
     if t_end is not None:
         overrides["t_end"] = t_end
     return build(name, **overrides)

@@ -218,25 +218,15 @@ def test_conductivity_conserves_energy_and_diffuses_u():
 
 
 def _run_sod(alpha_u, resolution, integrator="rk2", smoothing="fixed"):
+    """Sod with the scene's own knobs: constant-alpha Monaghan viscosity (eta = 1.2, no
+    switch, as measured), Price (2008) conductivity when alpha_u > 0."""
     from jaxsph.scenes import build
     from jaxsph.simulate import run
-    setup = build("sod", resolution=resolution, smoothing=smoothing)
-    model = setup.model
-    params = dict(setup.params)
-    if alpha_u > 0:
-        model = Model(model.kernel, model.box, model.fields_fn,
-                      compose(*_base_terms(model.kernel, smoothing), conductivity(model.kernel)),
-                      model.search, model.radius_fn)
-        params["conductivity"] = {"alpha_u": jnp.asarray(alpha_u)}
-    res = run(model, setup.state, params, output_times=setup.output_times[-1:],
+    setup = build("sod", resolution=resolution, smoothing=smoothing, alpha_u=alpha_u,
+                  switch="none", eta=1.2, integrator=integrator)
+    res = run(setup.model, setup.state, setup.params, output_times=setup.output_times[-1:],
               integrator=integrator)
     return setup, res
-
-
-def _base_terms(kernel, smoothing):
-    variable = smoothing == "variable"
-    return [hydro(kernel, symmetrise=variable, grad_h=variable),
-            monaghan_viscosity(kernel, symmetrise=variable)]
 
 
 def test_conductivity_reduces_the_contact_pressure_blip():

@@ -2,8 +2,11 @@
 
 Bounds and why:
 - Sod, 400 per unit length (equal mass), t = 0.2: L1(rho) < 1e-2 (issue 2; a minimal
-  reference SPH reaches 9.2e-3; we measure 6.6e-3), and first-order convergence at
-  discontinuities: doubling the resolution must cut it by >= 2^0.6 (we measure 1.8x).
+  reference SPH reaches 9.2e-3), and first-order convergence at discontinuities: doubling
+  the resolution must cut it by >= 2^0.6. The default (issue 8: eta = 1.0, Cullen-Dehnen
+  switch) measures 5.06e-3, the SPEC's constant alpha = 1 with eta = 1.2 6.59e-3; the
+  test asserts < 5.5e-3 and a 15 % gain over constant alpha (issue 8's goal, 5e-3, is
+  missed by 1 %).
 - Problem 2, 400 per unit, t = 0.12: smooth rarefactions plus the near-vacuum centre,
   where SPH's density is smoothed over h ~ 1.2 m / rho_* (rho_* = 0.022); bound 1e-2
   (measured ~5e-3; PySPH's best scheme reaches 4.9e-3 particle-mean here).
@@ -44,6 +47,13 @@ def test_sod_l1_density_bound():
     e = errors("sod", 400)
     assert e["density"] < 1.0e-2
     assert e["pressure"] < 1.2e-2 and e["velocity"] < 3e-2
+
+
+def test_default_switch_beats_constant_alpha_on_sod():
+    default = errors("sod", 400)["density"]
+    constant = errors("sod", 400, eta=1.2, switch="none")["density"]
+    assert default < 5.5e-3
+    assert default < 0.85 * constant
 
 
 def test_sod_converges_when_resolution_doubles():

@@ -46,7 +46,14 @@ PROBLEMS = {
     "strong-shock": ((1.0, 0.0, 1000.0), (1.0, 0.0, 0.01), (0.0031, 0.0061, 0.0091),
                      "Problem 3, strong shock (P = 1000 / 0.01)", "periodic"),
 }
-BUFFER_SUPPORTS = 3.0  # width of a frozen end buffer in kernel supports of its particles
+BUFFER_SUPPORTS = 3.0
+# Defaults chosen from the issue-8 sweep (experiments/results/tradeoff.md): eta = 1.0 with
+# the Cullen & Dehnen (2010) switch beats eta = 1.2 without a switch on all three problems
+# at 400/unit (volume-weighted L1 rho: Sod 5.06e-3 vs 6.59e-3, Problem 2 4.36e-3 vs
+# 5.55e-3, Problem 3 1.14e-2 vs 1.23e-2) for ~25 % more steps. `switch=none eta=1.2`
+# restores the SPEC's constant-alpha Monaghan viscosity.
+DEFAULT_ETA = 1.0
+DEFAULT_SWITCH = "cullen-dehnen"  # width of a frozen end buffer in kernel supports of its particles
 
 
 def _positions(rho_l, rho_r, resolution, setup):
@@ -114,7 +121,7 @@ def _parameters(default_resolution: int, boundary: str):
                   choices=("equal-mass", "equal-spacing")),
         Parameter("t_end", None, float, "last output time (others scaled); default SPEC's",
                   low=0.0, low_open=True),
-    ) + hydro_parameters(gamma=1.4)
+    ) + hydro_parameters(gamma=1.4, eta=DEFAULT_ETA, switch=DEFAULT_SWITCH)
 
 
 def _make_scene(name: str) -> Scene:
