@@ -161,15 +161,13 @@ def _table(rows, fd) -> str:
         return "n/a" if x is None else f"{x / 2**20:.1f}"
 
     for grad in grads:
-        n, k = grad["n_steps"], grad["checkpoint_every"]
-        if grad.get("remat_steps"):
-            k = f"{k} + every step"
+        n, k = grad["n_steps"], _layout(grad)
         fwd = forward.get(n)
         if fwd is None:
             continue
         rss = grad["rss_peak_increment_kib"]
         lines.append(
-            f"| {n} | {k if k else 'none'} | {fwd['wall_s']:.3f} | {grad['wall_s']:.3f} | "
+            f"| {n} | {k} | {fwd['wall_s']:.3f} | {grad['wall_s']:.3f} | "
             f"{grad['wall_s'] / fwd['wall_s']:.2f} | {mib(fwd['xla_bytes'])} | "
             f"{mib(grad['xla_bytes'])} | {'n/a' if rss is None else f'{rss / 1024:.1f}'} | "
             f"{grad['compile_s']:.1f} |")
@@ -182,9 +180,7 @@ def _table(rows, fd) -> str:
                     for g in grads}
         for r in sorted([*plans, *grads_by.values()],
                         key=lambda r: (r["checkpoint_every"] == 0, r["n_steps"])):
-            k = r["checkpoint_every"]
-            k = (f"{k} + every step" if r.get("remat_steps") else k) if k else "none"
-            lines.append(f"| {r['n_steps']} | {k} | {mib(r['xla_bytes'])} | "
+            lines.append(f"| {r['n_steps']} | {_layout(r)} | {mib(r['xla_bytes'])} | "
                          f"{r['compile_s']:.1f} |")
     if fd:
         lines += ["", f"## Autodiff vs central differences (step {fd['fd_step']}, "
@@ -197,13 +193,22 @@ def _table(rows, fd) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _layout(row):
+    """Remat layout of a row: "<chunk> + every step", "<chunk>", "every step", "none"."""
+    k, every_step = row["checkpoint_every"], bool(row.get("remat_steps"))
+    if k:
+        return f"{k} + every step" if every_step else f"{k}"
+    return "every step" if every_step else "none"
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--full", action="store_true", help="also 1040 steps")
     parser.add_argument("--fd-check", action="store_true",
                         help="also autodiff vs central differences at 400/unit")
-    parser.add_argument("--nested", action="store_true",
-                        help="also the gradient with every step checkpointed (remat_steps)")
+    parser.add_argument("--variants", action="store_true",
+                        help="also the other remat layouts: ~sqrt(n)-step chunks only "
+                             "(the pre-issue-5 default) and every step only")
     parser.add_argument("--cache", default=None,
                         help="jsonl file of finished configurations (resume after a stop)")
     parser.add_argument("--one", nargs=3, metavar=("N", "CHUNK", "MODE"), help=argparse.SUPPRESS)
@@ -211,8 +216,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.one:
         n, chunk, mode = int(args.one[0]), args.one[1], args.one[2]
-        every = None if chunk in ("auto", "nested") else int(chunk)
-        print(json.dumps(measure(n, every, mode, remat_steps=chunk == "nested")))
+        every = {"auto": None, "chunks": None, "steps": 0}.get(chunk)
+        every = int(chunk) if every is None and chunk not in ("auto", "chunks") else every
+        print(json.dumps(measure(n, every, mode, remat_steps=chunk in ("auto", "steps"))))
         return
     if args.fd:
         print(json.dumps(fd_check(args.fd)))
@@ -224,8 +230,8 @@ def main(argv=None):
     configs = [(n, "auto", mode) for n in steps for mode in ("forward", "grad")]
     configs += [(n, "auto", "plan") for n in planned]
     configs += [(n, "0", "plan") for n in (*steps, *planned)]
-    if args.nested:  # chunks of ~sqrt(n) steps and every step checkpointed as well
-        configs += [(n, "nested", "grad") for n in steps]
+    if args.variants:  # chunks only (residuals of a chunk stored), every step only
+        configs += [(n, layout, "grad") for n in steps for layout in ("chunks", "steps")]
     cache = Path(args.cache) if args.cache else None
     done = {}
     if cache is not None and cache.exists():

@@ -7,6 +7,8 @@ may follow the state through the Courant limit. Chunks of `checkpoint_every` ste
 wrapped in `jax.checkpoint`, so a reverse-mode gradient stores one state per chunk and
 recomputes inside it: memory ~ (n_steps / checkpoint_every + checkpoint_every) states
 instead of n_steps (default checkpoint_every ~ sqrt(n_steps); jax-cfd, Griewank 2000).
+Each step is checkpointed as well (`remat_steps`, default): the backward pass of a
+chunk then recomputes one step at a time instead of stacking every step's residuals.
 
 Validity travels as flags (never silently): the neighbour list must not overflow, the
 run must reach `t_end`, and every step must satisfy dt <= dt_max (Courant). Under a
@@ -97,7 +99,7 @@ def _check_config(n_steps, checkpoint_every, schedule):
 
 def make_rollout(model: Model, *, n_steps: int, t_end, checkpoint_every: int | None = None,
                  schedule: str = "cfl", integrator: str = "rk2",
-                 remat_steps: bool = False) -> Callable:
+                 remat_steps: bool = True) -> Callable:
     """Pure rollout function `rollout_fn(state, nbrs, params) -> Rollout`.
 
     Args:
@@ -110,9 +112,11 @@ def make_rollout(model: Model, *, n_steps: int, t_end, checkpoint_every: int | N
         dt = min(dt_max(state), remaining / steps_left); "fixed": step k targets
         t0 + (k + 1) (t_end - t0) / n_steps, shortened where dt_max is smaller.
       integrator: name in `integrate.INTEGRATORS`.
-      remat_steps: also `jax.checkpoint` every single step, so that while a chunk is
-        differentiated only one step's residuals are live (one more forward pass;
-        memory ~ carries only).
+      remat_steps: also `jax.checkpoint` every single step (default), so that while a
+        chunk is differentiated only one step's residuals are live: one more forward
+        pass, but no per-step residual stacks (writing and reading those, ~10 MB per
+        step for 1D Sod at 400/unit, cost more than recomputing: value_and_grad / forward
+        fell from 10.7x to 4.6x at 130 steps, experiments/results/grad_cost.md).
     Returns:
       rollout_fn; wrap it in jax.jit / grad / vmap as needed.
     """
@@ -256,7 +260,7 @@ def check_rollout(result: Rollout) -> Rollout:
 def rollout(model: Model, state: State, params, *, n_steps: int, t_end,
             checkpoint_every: int | None = None, schedule: str = "cfl",
             nbrs: NeighbourList | None = None, headroom: float = 2.0,
-            integrator: str = "rk2", remat_steps: bool = False,
+            integrator: str = "rk2", remat_steps: bool = True,
             check: bool = True) -> Rollout:
     """Advance `state` to `t_end` in exactly `n_steps` steps; differentiable end to end.
 
@@ -345,7 +349,7 @@ def profile_loss(setup, *, fields: Sequence[str] = ("density", "velocity", "pres
                  schedule: str = "cfl", checkpoint_every: int | None = None,
                  region=None, nbrs: NeighbourList | None = None,
                  headroom: float = 2.0, safety: float = 1.3, max_params=None,
-                 exact: Callable | None = None, remat_steps: bool = False) -> Callable:
+                 exact: Callable | None = None, remat_steps: bool = True) -> Callable:
     """Loss comparing a differentiable run with the exact Riemann profile at t_end.
 
     Args:
