@@ -60,7 +60,7 @@ def cpu_vector_bits() -> int:
 
 
 def peak_flops(dtype: str) -> float:
-    """Nominal peak of this CPU: cores x 2 FMA pipes x lanes x 2 flops x clock (clock from
+    """Nominal peak of the cores this process may use: cores x 2 FMA pipes x lanes x 2 flops x clock (clock from
     /proc/cpuinfo, 2.5 GHz if unknown). The task statement says AVX-512; this VM reports
     only the flags it reports (see meta.vector_bits)."""
     ghz = 2.5
@@ -72,7 +72,15 @@ def peak_flops(dtype: str) -> float:
     except OSError:
         pass
     lanes = cpu_vector_bits() // (64 if dtype == "float64" else 32)
-    return (os.cpu_count() or 1) * 2 * lanes * 2 * ghz * 1e9
+    return cores_used() * 2 * lanes * 2 * ghz * 1e9
+
+
+def cores_used() -> int:
+    """Cores this process may run on (taskset / cgroup affinity), not the machine's count."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def lattice_1d(n):
@@ -236,6 +244,10 @@ def write(results, meta, stem):
             "xla_peak_bytes", "overflow"]
     lines = [f"# Step cost vs N ({meta['device']}, {meta['date']})", "",
              f"{meta['note']}", "",
+             (f"Cores used: {meta.get('cores_used', meta['cores'])} of {meta['cores']} "
+              f"(nominal peak {meta['peak_gflops']['float64']:.0f} GFLOP/s float64, "
+              f"{meta['peak_gflops']['float32']:.0f} float32, {meta['vector_bits']}-bit "
+              f"vectors); load average at start {meta['load_average'][0]:.1f}."), "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in results:
         if "error" in r:
@@ -305,7 +317,7 @@ def main(argv=None):
     stem = args.stem or ("bench_scaling_quick" if args.quick else "bench_scaling")
     device = jax.devices()[0]
     meta = dict(device=f"{device.platform}: {device.device_kind}", cpu=platform.processor(),
-                cores=os.cpu_count(), vector_bits=cpu_vector_bits(),
+                cores=os.cpu_count(), cores_used=cores_used(), vector_bits=cpu_vector_bits(),
                 peak_gflops={d: peak_flops(d) / 1e9 for d in ("float64", "float32")},
                 date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                 load_average=os.getloadavg(), quick=args.quick, steps_per_chunk=steps,

@@ -29,6 +29,8 @@ class Model:
       search: neighbour search.
       radius_fn: state -> [] search radius for the largest h; default kernel.support * max(h).
         Searches with `variable_h` scale it per particle by h_i / max(h).
+      extra_fields: names of the State.extra fields the terms evolve and read (e.g. the
+        time-dependent viscosity switches' "alpha"); `run` checks the state has them.
     """
 
     kernel: Kernel
@@ -37,6 +39,7 @@ class Model:
     term: Term
     search: Search
     radius_fn: Callable | None = None
+    extra_fields: tuple = ()
 
     @property
     def displacement_fn(self):

@@ -142,6 +142,13 @@ def check_run_setup(model, state) -> None:
     below half the box length, otherwise a particle meets its partners (or its own
     image) twice; that happens when a region has too few particles for the kernel.
     """
+    missing = [k for k in getattr(model, "extra_fields", ()) if k not in state.extra]
+    if missing:
+        raise ValueError(
+            f"the state lacks State.extra field(s) {missing} that the model's terms evolve "
+            f"(a time-dependent viscosity switch); make the state with "
+            f"jaxsph.scenes.common.hydro_state(config, state) or "
+            f"jaxsph.physics.switches.init_extra(switch, state, alpha)")
     dim = state.position.shape[1]
     if dim != model.kernel.dim:
         raise ValueError(f"the state is {dim}D but the model's kernel is {model.kernel.dim}D")

@@ -18,6 +18,10 @@ from jaxsph.simulate import NonFiniteError, TimeStepError, run
 from jaxsph.space import Box
 from jaxsph.state import make_state
 
+# The numbers quoted here were measured with the SPEC's constant-alpha Monaghan viscosity and
+# eta = 1.2 (the scenes' default before issue 8); the tests keep that setting.
+CONSTANT_ALPHA = {"switch": "none", "eta": 1.2}
+
 GAMMA_LEBLANC = 5.0 / 3.0
 # LeBlanc shock tube (Loubere & Shashkov 2005 sec. 6.3; Liska & Wendroff 2003): rho 1 / 1e-3,
 # specific internal energy 0.1 / 1e-7, i.e. P = (gamma - 1) 1e-1 / (gamma - 1) 1e-10.
@@ -65,7 +69,8 @@ BOX = Box(lower=(-1.0,), upper=(1.0,), periodic=True)
 
 def small_model(**overrides):
     """A fixed-h hydro + viscosity model on the periodic tube with the all-pairs search."""
-    config = get_scene("sod").resolve({"smoothing": "fixed", "neighbours": "all_pairs",
+    config = get_scene("sod").resolve({**CONSTANT_ALPHA, "smoothing": "fixed",
+                                       "neighbours": "all_pairs",
                                        **overrides})
     return hydro_model(config, BOX), hydro_params(config)
 
@@ -150,13 +155,14 @@ MEASURED = {}
 
 def tube(problem, **overrides):
     if problem == "leblanc":
-        config = get_scene("sod").resolve({"gamma": GAMMA_LEBLANC, "setup": "equal-spacing",
+        config = get_scene("sod").resolve({**CONSTANT_ALPHA, "gamma": GAMMA_LEBLANC,
+                                           "setup": "equal-spacing",
                                            **overrides})
         return riemann_setup("leblanc", *LEBLANC, (0.2, 0.4), config)
     if problem == "vacuum":
-        config = get_scene("rarefaction").resolve(overrides)
+        config = get_scene("rarefaction").resolve({**CONSTANT_ALPHA, **overrides})
         return riemann_setup("vacuum", *VACUUM, (0.03, 0.06, 0.09), config)
-    return build(problem, **overrides)
+    return build(problem, **{**CONSTANT_ALPHA, **overrides})
 
 
 def l1_of(problem, **overrides):
@@ -281,7 +287,8 @@ def test_density_contrast_1e3_contact_with_equal_masses():
     x = np.concatenate([sparse, dense])
     rho = np.where(np.abs(x) <= n_dense * d / 2 + 1e-12, 1.0, 1e-3)
     u = 1.0 / ((gamma - 1) * rho)
-    config = get_scene("sod").resolve({"smoothing": "variable", "neighbours": "all_pairs"})
+    config = get_scene("sod").resolve({**CONSTANT_ALPHA, "smoothing": "variable",
+                                       "neighbours": "all_pairs"})
     model = hydro_model(config, BOX)
     params = hydro_params(config)
     spacing = np.where(rho == 1.0, d, D)

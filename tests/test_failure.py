@@ -38,7 +38,7 @@ def _poisoned(setup, t_bad):
 def test_non_finite_names_the_exact_step_whatever_the_chunk_length():
     """Pass criterion: with 16-step chunks the reported step and times equal those of a
     run checked after every single step (steps_per_chunk=1)."""
-    setup = build("sod", resolution=64, smoothing="fixed")
+    setup = build("sod", resolution=64, smoothing="fixed", switch="none")
     model = _poisoned(setup, 0.05)
     errors = []
     for chunk in (1, 16):
@@ -48,7 +48,11 @@ def test_non_finite_names_the_exact_step_whatever_the_chunk_length():
     one, many = errors
     assert one.step == many.step and one.time == many.time and one.step > 1
     assert str(one) == str(many)
-    assert many.fields == {"velocity": [3], "position": [3]} or many.fields == {"velocity": [3]}
+    # Particle 3's velocity, and, when the step's first evaluation is already poisoned, the
+    # fields of particle 3 and its neighbours that the NaN reaches within that step.
+    assert 3 in many.fields["velocity"]
+    assert set(many.fields) <= {"velocity", "position", "internal_energy"}
+    assert all(3 in ids for ids in many.fields.values())
     assert f"non-finite state at step {many.step} (the step from t = " in str(many)
     # The last good state is the chunk's start: finite, before the failure.
     good = many.last_good_state

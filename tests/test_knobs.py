@@ -375,3 +375,16 @@ def test_recommended_setting_reaches_sod_goal_at_400():
     exact = setup.exact(np.asarray(s.position[:, 0]), 0.2)
     assert analysis.l1_errors(s, f, exact, weight="particle")["density"] <= 5e-3
     assert analysis.l1_errors(s, f, exact)["density"] <= 1e-2
+
+
+def test_state_without_the_switch_alpha_is_a_clear_error():
+    """A hand-made state for a model with the (default) Cullen-Dehnen switch: ValueError
+    naming the missing field and how to add it, before compilation."""
+    from jaxsph.scenes import build
+    from jaxsph.simulate import run
+    setup = build("sod", resolution=64)
+    assert setup.model.extra_fields == ("alpha",)
+    bare = make_state(setup.state.position, setup.state.velocity, setup.state.mass,
+                      setup.state.internal_energy, setup.state.smoothing_length)
+    with pytest.raises(ValueError, match=r"lacks State.extra field\(s\) \['alpha'\].*hydro_state"):
+        run(setup.model, bare, setup.params, output_times=[0.01])

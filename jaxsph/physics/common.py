@@ -32,5 +32,6 @@ def courant_limits(cfl, smoothing_length, signal):
     there, and jnp.min's zero cotangent times inf is NaN).
     """
     positive = signal > 0
-    return cfl * jnp.where(positive, smoothing_length / jnp.where(positive, signal, 1.0),
-                           jnp.inf)
+    # C_CFL inside the where: C_CFL * inf would give d/dC_CFL = inf, and 0 * inf = NaN.
+    return jnp.where(positive, cfl * smoothing_length / jnp.where(positive, signal, 1.0),
+                     jnp.inf)

@@ -139,8 +139,10 @@ def hydro_model(config: dict, box: Box, *, extra_terms=(), frozen_mask=None,
         search = get_search(config["neighbours"], box)
         fields_fn, radius_fn = fixed_density(kernel), None
         terms = [hydro(kernel)]
+    extra_fields = ()
     if viscosity_on(config):
         switch = get_switch(config["switch"], kernel)
+        extra_fields = () if switch is None else tuple(switch.extra_fields)
         terms.append(get_viscosity(config["viscosity"], kernel, symmetrise=variable,
                                    switch=switch))
         if switch is not None and switch.term is not None:
@@ -152,4 +154,4 @@ def hydro_model(config: dict, box: Box, *, extra_terms=(), frozen_mask=None,
     if frozen_mask is not None:
         term = frozen(term, frozen_mask)
     return Model(kernel=kernel, box=box, fields_fn=fields_fn, term=term,
-                 search=search, radius_fn=radius_fn)
+                 search=search, radius_fn=radius_fn, extra_fields=extra_fields)
