@@ -120,10 +120,12 @@ def run_one(n, smoothing, eps, tag, t_end, steps_per_chunk, search):
     fields0, _ = make_fields(setup.model)(setup.state, nbrs, setup.params)
     keep("0", setup.state, fields0)
     start = time.perf_counter()
+    cpu_start = time.process_time()
     result = run(setup.model, setup.state, setup.params, output_times=setup.output_times,
                  steps_per_chunk=steps_per_chunk, on_chunk=writer, on_output=on_output,
                  max_reallocations=400, reallocate_at_outputs=False)
     wall = time.perf_counter() - start
+    cpu = time.process_time() - cpu_start
     table = diagnostics.read_csv(stem + "_energies.csv")
     e0 = table["total"][0]
     error = np.abs(table["total"] - e0) / abs(e0)
@@ -146,7 +148,7 @@ def run_one(n, smoothing, eps, tag, t_end, steps_per_chunk, search):
             "E0": float(e0),
             "peaks": {k: {"time": v[0], "value": v[1]} for k, v in peaks.items()},
             "steps": result.steps, "reallocations": result.reallocations,
-            "wall_s": wall, "seconds_per_step": wall / max(result.steps, 1),
+            "wall_s": wall, "cpu_s": cpu, "seconds_per_step": wall / max(result.steps, 1),
             "peak_rss_mib": peak_memory_mib(),
             "profiles": {label: {k: np.asarray(v).tolist() for k, v in prof["bins"].items()}
                          for label, prof in profiles.items()}}
@@ -215,18 +217,20 @@ def markdown(summaries, tag, extra):
              ("G = M = R = 1, u0 = 0.05, gamma = 5/3, stretched cubic lattice, "
               f"t_ff = {T_FF:.4f}; energies every chunk."), "",
              ("| smoothing | N | eps | max abs(E-E0)/abs(E0) on [0, t_end] | t_end | steps "
-              "| wall s | s/step | peak RSS MiB | E_kin peak (t) | E_th peak (t) | E_pot min (t) |"),
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| wall s | CPU s | s/step | peak RSS MiB | E_kin peak (t) | E_th peak (t) | E_pot min (t) |"),
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summaries:
         p = s["peaks"]
         lines.append(
             f"| {s['smoothing']} | {s['n']} | {s['eps']} | {s['max_rel_energy_error']:.2e} | "
-            f"{s['t_end']} | {s['steps']} | {s['wall_s']:.0f} | {s['seconds_per_step']:.2f} | "
+            f"{s['t_end']} | {s['steps']} | {s['wall_s']:.0f} | {s.get('cpu_s', float('nan')):.0f} | "
+            f"{s['seconds_per_step']:.2f} | "
             f"{s['peak_rss_mib']:.0f} | {p['kinetic']['value']:.3f} ({p['kinetic']['time']:.3f}) | "
             f"{p['thermal']['value']:.3f} ({p['thermal']['time']:.3f}) | "
             f"{p['potential']['value']:.3f} ({p['potential']['time']:.3f}) |")
     for name, ref in REFERENCES.items():
-        lines.append(f"| {name} | | | {'0.28%' if 'SWIFT' in name else ''} | | | | | | "
+        lines.append(f"| {name} | | | {'0.28%' if 'SWIFT' in name else ''} | | "
+                     f"{'4096' if 'SWIFT' in name else ''} | | {'370' if 'SWIFT' in name else ''} | | | "
                      f"{ref['kinetic'][0]} ({ref['kinetic'][1]}) | {ref['thermal'][0]} "
                      f"({ref['thermal'][1]}) | {ref['potential'][0]} ({ref['potential'][1]}) |")
     lines += ["", "```", json.dumps(extra, indent=1), "```", ""]
@@ -264,10 +268,19 @@ def main(argv=None):
     ap.add_argument("--force-check", type=int, default=0,
                     help="only time one gravity evaluation of this many particles")
     ap.add_argument("--tile", type=int, default=512)
+    ap.add_argument("--report", default=None, metavar="TAG",
+                    help="only redraw the figures and table of finished runs (evrard_TAG.json)")
     ap.add_argument("--summarise", default=None,
                     help="only summarise an existing (possibly partial) energies CSV")
     args = ap.parse_args(argv)
     os.makedirs(RESULTS, exist_ok=True)
+    if args.report:
+        with open(os.path.join(RESULTS, f"evrard_{args.report}.json")) as fh:
+            summaries = json.load(fh)["runs"]
+        plot(summaries, args.report)
+        with open(os.path.join(RESULTS, f"evrard_{args.report}.md"), "w") as fh:
+            fh.write(markdown(summaries, args.report, {"report_of": args.report}))
+        return
     if args.summarise:
         out = summarise_csv(args.summarise)
         print(json.dumps(out, indent=1))

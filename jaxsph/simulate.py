@@ -367,11 +367,18 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
                     if retries > max_reallocations:
                         raise RuntimeError("neighbour list keeps overflowing: one chunk "
                                            f"overflowed {max_reallocations} times in a row")
-                    # Size the list for where the overflow happened, with head-room growing
-                    # per retry so that a retry cannot overflow at the same place again.
+                    # Size the list for where the overflow happened (head-room growing per
+                    # retry, so a retry cannot overflow at the same place again), but build
+                    # it at the chunk's start, where the redo begins: the overflowed chunk's
+                    # end state was computed from a truncated list and may hold garbage
+                    # (NaN), and a list whose reference positions are NaN never goes stale.
                     radius = max(float(model.radius(state)), float(model.radius(new_state)))
-                    nbrs = _reallocate(model, new_state.position, radius,
-                                       new_state.smoothing_length, retries, nbrs)
+                    sized = nbrs
+                    if bool(_finite(new_state)):
+                        sized = _reallocate(model, new_state.position, radius,
+                                            new_state.smoothing_length, retries, nbrs)
+                    nbrs = _reallocate(model, state.position, radius, state.smoothing_length,
+                                       retries, sized)
                     continue
                 retries = 0
                 steps += int(taken)

@@ -28,6 +28,7 @@ Array = jax.Array
 # thus grow by at most this factor per rates evaluation (two per RK2 step), far more
 # than a CFL-limited step needs (no particle limited at the outputs of Problems 1-3).
 RADIUS_FACTOR = 1.25
+OMEGA_MIN = 0.1  # below it the grad-h factor Omega falls back to 1 (GADGET-2's -0.9 test)
 
 
 class SmoothingSolution(NamedTuple):
@@ -202,6 +203,13 @@ def solve_smoothing_length(kernel: Kernel, mass, smoothing_length, pairs: Pairs,
     density = rho + drho * delta
     drho_dh = drho + d2rho * delta
     omega = 1.0 + h * drho_dh / (dim * density)
+    # A particle (nearly) alone in its kernel has Omega -> 0 (only its own W(0, h), whose
+    # h-derivative cancels the 1), and one held at the radius cap does not satisfy the
+    # constraint Omega is derived from: both fall back to standard SPH, Omega = 1, like
+    # GADGET-2 (density.c: DhsmlDensityFactor = 1 when h/(d rho) drho/dh <= -0.9).
+    # Without it an isolated envelope particle of the Evrard collapse (N = 1024, t = 1.9)
+    # got P/(Omega rho^2) = inf and the whole state went NaN in one step.
+    omega = jnp.where((omega > OMEGA_MIN) & ~limited, omega, 1.0)
     residual = jnp.exp(jnp.log(density) + dim * jnp.log(h) - log_target) - 1.0
     return SmoothingSolution(smoothing_length=h, density=density, omega=omega,
                              iterations=iterations, residual=residual, limited=limited,

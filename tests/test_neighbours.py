@@ -282,3 +282,23 @@ def test_tree_bad_input_messages():
         search.allocate(x, 0.0)
     with pytest.raises(ValueError, match="unknown neighbour search 'kd'.*tree"):
         get_search("kd", Box((0.0,) * 2, (1.0,) * 2, True))
+
+
+@pytest.mark.parametrize("kind", ["tree", "sorted_1d"])
+def test_nan_reference_positions_force_a_rebuild(kind):
+    """Regression (Evrard N = 1024, t = 1.9): a list whose reference positions are NaN (built
+    from a garbage state) must go stale and be rebuilt, not be reused forever."""
+    if kind == "tree":
+        box = Box((0.0,) * 3, (1.0,) * 3, True)
+        x = uniform(500, 3, seed=3)
+        search, radius = tree(box), 0.15
+    else:
+        box = Box((-1.0,), (1.0,), True)
+        x = np.linspace(-1, 1, 400, endpoint=False)[:, None]
+        search, radius = sorted_1d(box), 0.02
+    good = search.allocate(jnp.asarray(x), radius)
+    poisoned = good.replace(reference_position=jnp.full_like(good.reference_position, jnp.nan),
+                            idx=jnp.full_like(good.idx, x.shape[0]))
+    rebuilt = jax.jit(search.update)(jnp.asarray(x), radius, poisoned)
+    reach = np.full(x.shape[0], radius)
+    assert list_pairs(rebuilt.idx, x, reach, box) == brute_pairs(x, reach, box)

@@ -19,7 +19,10 @@ def test_output_times_are_hit_exactly():
 
 
 def test_overflow_is_reallocated_and_equals_ample_run():
-    setup = build("sod", resolution=64, smoothing="fixed", t_end=0.05)
+    # Constant alpha: the runs then agree to the last bit. With the (default) Cullen-Dehnen
+    # switch they agree to 1e-10: its rise/decay branch amplifies the summation-order
+    # differences of the two list widths.
+    setup = build("sod", resolution=64, smoothing="fixed", t_end=0.05, switch="none")
     ample = run(setup.model, setup.state, setup.params, output_times=setup.output_times)
     # A search whose allocation gives far too small a window: every chunk overflows
     # until the run re-allocates with growing head-room.

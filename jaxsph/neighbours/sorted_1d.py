@@ -107,7 +107,7 @@ def sorted_1d(box: Box, *, skin: float = 0.25, capacity_multiplier: float = 1.25
         radius = radii(radius, smoothing_length)
         w = nbrs.idx.shape[1] // 2
         moved = max_displacement(displacement_fn, position, nbrs.reference_position)
-        stale = jnp.any(radius + 2.0 * moved > nbrs.cutoff)
+        stale = ~jnp.all(radius + 2.0 * moved <= nbrs.cutoff)   # NaN -> rebuild
         new = jax.lax.cond(stale, lambda: build(position, radius, w), lambda: nbrs)
         return new.replace(did_overflow=nbrs.did_overflow | new.did_overflow)
 

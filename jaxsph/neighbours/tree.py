@@ -399,7 +399,8 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
         data = nbrs.inner
         want = per_particle_radius(position, radius, smoothing_length)
         moved = max_displacement(displacement_fn, position, nbrs.reference_position)
-        stale = jnp.any(want + 2.0 * moved > data.reference_radius)
+        # `~all(<=)`, not `any(>)`: a NaN displacement or radius must rebuild, not pass.
+        stale = ~jnp.all(want + 2.0 * moved <= data.reference_radius)
         k = nbrs.idx.shape[1]
         new = jax.lax.cond(stale, lambda: build(position, want * (1.0 + skin), data, k),
                            lambda: nbrs)
