@@ -136,9 +136,10 @@ def run_one(n, smoothing, eps, tag, t_end, steps_per_chunk, search):
         fh.write("snapshot,t,r,enclosed_mass,rho_over_rho_star,u_over_u_star,p_over_p_star\n")
         for label, prof in profiles.items():
             t = wanted[label]
-            fh.writelines(f"{label},{t!r},{prof['r'][k]!r},{prof['enclosed_mass'][k]!r},"
-                         f"{prof['density'][k]!r},{prof['internal_energy'][k]!r},"
-                         f"{prof['pressure'][k]!r}\n" for k in range(len(prof["r"])))
+            cols = ("r", "enclosed_mass", "density", "internal_energy", "pressure")
+            fh.writelines(f"{label},{float(t)!r}," + ",".join(repr(float(prof[c][k]))
+                                                          for c in cols) + "\n"
+                          for k in range(len(prof["r"])))
     return {"n": n, "smoothing": setup.config["smoothing"], "eps": eps, "t_end": t_end,
             "search": search,
             "max_rel_energy_error": float(error.max()),
@@ -186,7 +187,7 @@ def plot(summaries, tag):
         stem = os.path.join(RESULTS, f"evrard_{tag}_{s['smoothing']}_profiles.csv")
         rows = np.genfromtxt(stem, delimiter=",", names=True, dtype=None, encoding=None)
         for i, label in enumerate(labels):
-            sel = np.asarray([str(x) == label for x in rows["snapshot"]])
+            sel = np.isclose(np.asarray(rows["snapshot"], float), float(label))
             if not sel.any():
                 continue
             r = rows["r"][sel]
