@@ -150,9 +150,10 @@ def main(argv=None):
     (RESULTS / "fixed_vs_variable.json").write_text(json.dumps(
         {"resolution": args.resolution, "runs": entries}, indent=2))
     lines = [f"# Fixed vs variable smoothing length, resolution {args.resolution}", "",
-             ("Scenes' defaults (equal mass, periodic [-1, 1), cubic spline, alpha = 1, "
-             "beta = 2, CFL 0.3, RK2); fixed h = eta x the sparse side's spacing, variable "
-             "h solves rho h = m eta (eta = 1.2) with grad-h hydro. Volume-weighted L1 over "
+             ("Scenes' defaults (equal mass, periodic [-1, 1), cubic spline, Monaghan "
+             "viscosity alpha_max = 1, beta = 2 with the Cullen-Dehnen switch, CFL 0.3, RK2, "
+             "eta = 1.0); fixed h = eta x the sparse side's spacing, variable "
+             "h solves rho h = m eta with grad-h hydro. Volume-weighted L1 over "
              "|x| < 0.5 at the last output time (`python experiments/fixed_vs_variable.py`). "
              "Wall time includes compilation (shared CPU)."), "",
              ("| problem | h | particles | steps | L1 rho | L1 v | L1 P | L1 u | energy drift "

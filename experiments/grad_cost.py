@@ -74,7 +74,7 @@ def measure(n_steps: int, checkpoint_every, mode: str, remat_steps: bool = False
         # Compile only: XLA's buffer plan of the gradient. Without remat it stores every
         # step's residuals (GBs), too much to execute on a shared machine.
         return dict(n_steps=n_steps, checkpoint_every=loss.rollout_fn.checkpoint_every,
-                    mode=mode,
+                    mode=mode, remat_steps=remat_steps,
                     n_particles=int(setup.state.n), compile_s=compile_s, wall_s=float("nan"),
                     wall_all_s=[], xla_bytes=xla_bytes, rss_peak_increment_kib=None,
                     rss_after_compile_kib=_rss_kib("VmRSS"), executed=False)
@@ -145,8 +145,9 @@ def _subprocess(args: list[str], timeout: float = 900) -> dict:
 
 def _table(rows, fd) -> str:
     lines = ["# Gradient cost: forward vs value_and_grad, 1D Sod (400/unit left, t = 0.2)", "",
-             f"Particles: {rows[0]['n_particles']}. CPU (2 cores shared with other jobs: wall "
-             "times are noisy). Wall = median of 3 executions after "
+             f"Particles: {rows[0]['n_particles']}. CPU, {len(os.sched_getaffinity(0))} core(s) "
+             "of this 2-core machine (the other may run other jobs: wall times are noisy). "
+             "Wall = median of 3 executions after "
              "compilation. XLA MiB = compiled buffer plan (temp + outputs) from "
              "`compiled.memory_analysis()`. RSS MiB = peak resident-set increase during the "
              "executions (after resetting the high-water mark).", "",

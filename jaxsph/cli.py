@@ -72,6 +72,18 @@ def cmd_run(args) -> int:
         writer.write(plan.state, plan.run_kwargs.get("start_step", 0))
         extra = {"on_chunk": writer, "max_reallocations": 400, "reallocate_at_outputs": False}
 
+    if not args.restart:
+        # The t = 0 state with its fields (density, pressure, solved h), e.g. the Evrard
+        # profiles at t/t_ff = 0; not a restart point (snapshots are numbered from 0).
+        from jaxsph import io
+
+        fields0, _ = simulate.make_fields(setup.model)(plan.state, setup.model.allocate(plan.state),
+                                                       setup.params)
+        io.write_snapshot(os.path.join(out, "initial.hdf5"), plan.state, fields0,
+                          box=setup.model.box,
+                          meta=restart.run_meta(setup, {"step": 0, "output_index": -1,
+                                                        "reallocations": 0,
+                                                        "time": float(plan.state.time)}))
     start = time.perf_counter()
     result = simulate.run(setup.model, plan.state, setup.params,
                           output_times=plan.output_times, on_output=on_output,

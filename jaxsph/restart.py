@@ -24,7 +24,7 @@ from jaxsph import io
 
 FORMAT = 1
 SNAPSHOT_PATTERN = re.compile(r"^snapshot_(\d+)\.hdf5$")
-RUN_FILES = ("errors.json",)
+RUN_FILES = ("errors.json", "initial.hdf5")
 # Parameters that do not change the physics, so a restart may change them.
 RESTART_OVERRIDABLE = ("t_end",)
 META_KEYS = ("scene", "config", "step", "output_index", "reallocations")
