@@ -23,8 +23,11 @@ def test_run_writes_snapshots_plot_and_errors(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "L1 errors" in printed and "0.068" in printed
     names = sorted(p.name for p in out_dir.iterdir())
-    assert names == ["errors.json", "snapshot_000.hdf5", "snapshot_001.hdf5",
+    assert names == ["errors.json", "initial.hdf5", "snapshot_000.hdf5", "snapshot_001.hdf5",
                      "snapshot_002.hdf5", "sod.png"]
+    from jaxsph.io import read_snapshot
+    initial_state, _ = read_snapshot(out_dir / "initial.hdf5")
+    assert float(initial_state.time) == 0.0
     errors = json.loads((out_dir / "errors.json").read_text())
     assert [row["time"] for row in errors["l1"]] == [0.068, 0.14, 0.2]
     # 64 particles per unit length: coarse, but the profile must be the right one.
