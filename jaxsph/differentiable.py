@@ -38,6 +38,7 @@ from jaxsph.integrate import get_integrator
 from jaxsph.model import Model, evaluate
 from jaxsph.neighbours import NeighbourList
 from jaxsph.state import Fields, State
+from jaxsph.validate import check_all_of, check_one_of
 
 SCHEDULES = ("cfl", "fixed")
 NORMS = ("l1", "l2")
@@ -89,8 +90,7 @@ def default_checkpoint_every(n_steps: int) -> int:
 def _check_config(n_steps, checkpoint_every, schedule):
     if not isinstance(n_steps, (int, np.integer)) or isinstance(n_steps, bool) or n_steps < 1:
         raise ValueError(f"n_steps must be a positive int (a static step count), got {n_steps!r}")
-    if schedule not in SCHEDULES:
-        raise ValueError(f"unknown schedule {schedule!r}; valid: {', '.join(SCHEDULES)}")
+    check_one_of("schedule", schedule, SCHEDULES)
     if checkpoint_every is not None and (
             not isinstance(checkpoint_every, (int, np.integer)) or checkpoint_every < 0):
         raise ValueError("checkpoint_every must be None (~sqrt(n_steps)), 0 (no remat) or a "
@@ -374,14 +374,9 @@ def profile_loss(setup, *, fields: Sequence[str] = ("density", "velocity", "pres
       result on the host with `check_rollout(aux.rollout)`. Attributes: n_steps,
       t_end, scales, nbrs, rollout_fn.
     """
-    unknown = [f for f in fields if f not in PROFILE_FIELDS]
-    if unknown or not fields:
-        raise ValueError(f"unknown profile field(s) {unknown or fields!r}; valid: "
-                         f"{', '.join(PROFILE_FIELDS)}")
-    if norm not in NORMS:
-        raise ValueError(f"unknown norm {norm!r}; valid: {', '.join(NORMS)}")
-    if schedule not in SCHEDULES:
-        raise ValueError(f"unknown schedule {schedule!r}; valid: {', '.join(SCHEDULES)}")
+    check_all_of("profile field", fields, PROFILE_FIELDS)
+    check_one_of("norm", norm, NORMS)
+    check_one_of("schedule", schedule, SCHEDULES)     # before the probe run below
     exact = exact if exact is not None else _exact_fn(setup)
     model, state0 = setup.model, setup.state
     t_end = float(setup.output_times[-1] if t_end is None else t_end)

@@ -29,6 +29,7 @@ from jaxsph.differentiable import (
     profile_loss,
     with_viscosity,
 )
+from jaxsph.validate import check_all_of, check_one_of
 
 PROBLEMS = ("sod", "rarefaction", "strong-shock")
 OPTIMIZERS = ("adam", "lbfgs")
@@ -50,8 +51,7 @@ def riemann_setup(name: str, *, resolution: int = 100, alpha: float = 1.0, beta:
     """
     from jaxsph.scenes import build
 
-    if name not in PROBLEMS:
-        raise ValueError(f"unknown problem {name!r}; valid: {', '.join(PROBLEMS)}")
+    check_one_of("problem", name, PROBLEMS)
     if dtype is None:
         dtype = "float64" if jax.config.read("jax_enable_x64") else "float32"
     if neighbours is None:
@@ -106,16 +106,9 @@ class Objective:
                  init: tuple = (1.0, 2.0), epsilon: float = 0.01, t_ends: dict | None = None,
                  setups: dict | None = None, safety: float = 1.5,
                  checkpoint_every: int | None = None):
-        bad = [p for p in problems if p not in PROBLEMS]
-        if bad or not problems:
-            raise ValueError(f"unknown problem(s) {bad or problems!r}; valid: "
-                             f"{', '.join(PROBLEMS)}")
-        if norm not in NORMS:
-            raise ValueError(f"unknown norm {norm!r}; valid: {', '.join(NORMS)}")
-        bad = [f for f in fields if f not in PROFILE_FIELDS]
-        if bad or not fields:
-            raise ValueError(f"unknown field(s) {bad or fields!r}; valid: "
-                             f"{', '.join(PROFILE_FIELDS)}")
+        check_all_of("problem", problems, PROBLEMS)
+        check_one_of("norm", norm, NORMS)
+        check_all_of("profile field", fields, PROFILE_FIELDS)
         if not (init[0] > 0 and init[1] > 0):
             raise ValueError(f"init must be positive (alpha, beta), got {init!r}")
         self.problems = tuple(problems)
@@ -315,9 +308,7 @@ def main_tune(argv: Sequence[str] | None = None, args: argparse.Namespace | None
     if args is None:
         args = tune_parser().parse_args(argv)
     problems = tuple(p.strip() for p in args.problems.split(",") if p.strip())
-    bad = [p for p in problems if p not in PROBLEMS]
-    if bad:
-        raise ValueError(f"unknown problem(s) {bad}; valid: {', '.join(PROBLEMS)}")
+    check_all_of("problem", problems, PROBLEMS)
     jax.config.update("jax_enable_x64", True)
     result = tune_viscosity(problems, resolution=args.resolution, steps=args.steps,
                             optimizer=args.optimizer, learning_rate=args.learning_rate,

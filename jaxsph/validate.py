@@ -135,6 +135,19 @@ def check_params(params) -> None:
                              f"{_interval(low, high, low_open, high_open)}, got {v!r}")
 
 
+def check_one_of(what: str, value, valid) -> None:
+    """ValueError "unknown WHAT 'value'; valid: a, b, c" unless value is in `valid`."""
+    if value not in valid:
+        raise ValueError(f"unknown {what} {value!r}; valid: {', '.join(valid)}")
+
+
+def check_all_of(what: str, values, valid) -> None:
+    """ValueError naming the entries of `values` not in `valid` (or an empty `values`)."""
+    bad = [v for v in values if v not in valid]
+    if bad or not values:
+        raise ValueError(f"unknown {what}(s) {bad or values!r}; valid: {', '.join(valid)}")
+
+
 def check_run_setup(model, state) -> None:
     """Raise ValueError when the kernel cannot be supported by the particles and box.
 
