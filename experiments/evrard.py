@@ -155,6 +155,17 @@ def run_one(n, smoothing, eps, tag, t_end, steps_per_chunk, search):
                          for label, prof in profiles.items()}}
 
 
+def energy_axes(ax, title):
+    """The reference peaks (circles: converged 1D, squares: SWIFT), labels and title."""
+    for name, ref in REFERENCES.items():
+        marker = "o" if name.startswith("converged") else "s"
+        for value, t in ref.values():
+            ax.plot([t], [value], marker, mfc="none", color="grey")
+    ax.set_xlabel("t")
+    ax.set_ylabel("energy")
+    ax.set_title(title, fontsize=8)
+
+
 def plot(summaries, tag):
     import matplotlib
     matplotlib.use("Agg")
@@ -169,13 +180,7 @@ def plot(summaries, tag):
                             ("total", "k")):
             ax.plot(table["time"], table[key], styles.get(s["smoothing"], ":"), color=colour,
                     label=f"{key} ({s['smoothing']} h)")
-    for name, ref in REFERENCES.items():
-        marker = "o" if name.startswith("converged") else "s"
-        for key, (value, t) in ref.items():
-            ax.plot([t], [value], marker, mfc="none", color="grey")
-    ax.set_xlabel("t")
-    ax.set_ylabel("energy")
-    ax.set_title(f"Evrard collapse, {tag} (circles: converged 1D, squares: SWIFT)")
+    energy_axes(ax, f"Evrard collapse, {tag} (circles: converged 1D, squares: SWIFT)")
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(os.path.join(RESULTS, f"evrard_{tag}_energies.png"), dpi=120)
@@ -295,13 +300,7 @@ def main(argv=None):
         fig, ax = plt.subplots(figsize=(7, 4.5))
         for key in ("kinetic", "thermal", "potential", "total"):
             ax.plot(table["time"], table[key], label=key)
-        for name, ref in REFERENCES.items():
-            marker = "o" if name.startswith("converged") else "s"
-            for key, (value, t) in ref.items():
-                ax.plot([t], [value], marker, mfc="none", color="grey")
-        ax.set_xlabel("t")
-        ax.set_ylabel("energy")
-        ax.set_title(f"{out['csv']} (circles: converged 1D, squares: SWIFT N=4096)", fontsize=8)
+        energy_axes(ax, f"{out['csv']} (circles: converged 1D, squares: SWIFT N=4096)")
         ax.legend(fontsize=8)
         fig.tight_layout()
         fig.savefig(stem + ".png", dpi=120)
