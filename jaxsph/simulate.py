@@ -26,6 +26,7 @@ from jaxsph.model import Model, evaluate
 from jaxsph.physics import gravity as _gravity
 from jaxsph.physics import hydro as _hydro
 from jaxsph.physics import viscosity as _viscosity
+from jaxsph.physics.term import compose
 from jaxsph.validate import check_params, check_run_setup, check_state
 
 # The physics dt may not fall below DT_MIN_RELATIVE * (t_end - t_0), nor below
@@ -215,12 +216,8 @@ def timestep_report(model: Model, state, nbrs, params) -> dict:
     pairs = make_pairs(state.position, nbrs, model.displacement_fn)
     fields = model.fields_fn(state, pairs, params)
     dt_max = model.term.max_dt(state, fields, pairs, params)
-    if model.term.dt_limits is not None:
-        limits = model.term.dt_limits(state, fields, pairs, params)
-    elif model.term.max_dt is not None:
-        limits = {f"term {model.term.name}": jnp.broadcast_to(dt_max, state.mass.shape)}
-    else:
-        limits = {}
+    # compose's dt_limits: the terms' named limits, "term NAME" for a bare max_dt.
+    limits = compose(model.term).dt_limits(state, fields, pairs, params)
     report = {}
     for name, value in limits.items():
         value = np.asarray(value)
@@ -270,13 +267,6 @@ def default_dt_min(t0: float, t_end: float, dtype) -> float:
 
 def _grow(retries: int) -> float:
     return 1.5 ** min(retries, 8) if retries else 1.0
-
-
-def allocate(model: Model, state):
-    """Host: the neighbour list `run` uses for `state` at the start of a run and at each
-    output (`reallocate_at_outputs`): a fresh allocation, deterministic in `state` alone,
-    which is what makes restarts bit for bit."""
-    return model.allocate(state)
 
 
 def _reallocate(model: Model, position, radius, smoothing_length, retries: int,
@@ -348,7 +338,9 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
     chunk = make_chunk(model, steps_per_chunk, integrator)
     fields_fn = make_fields(model)
     steps, reallocations, outputs = int(start_step), int(start_reallocations), []
-    nbrs = allocate(model, state)
+    # A fresh list, deterministic in the state alone (also at each output below): what
+    # makes a restart from any snapshot bit for bit.
+    nbrs = model.allocate(state)
     retries = 0
     floor = jnp.asarray(dt_min, state.time.dtype)
     bar = None
@@ -410,7 +402,7 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
                                                    "reallocations": reallocations,
                                                    "time": float(state.time)})
             if reallocate_at_outputs and local + 1 < len(times):
-                nbrs = allocate(model, state)
+                nbrs = model.allocate(state)
     finally:
         if bar is not None:
             bar.close()

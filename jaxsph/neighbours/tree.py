@@ -377,10 +377,9 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
         pairs, counts = measure_walk(node_levels(pos_s, rad_s, real, levels, np))
         level_capacity = [min(4**lev, max(8, math.ceil(c * mult)))
                           for lev, c in zip(schedule(levels), counts)]
-        if old is not None and old.levels == levels:
-            level_capacity = [max(c, o) for c, o in zip(level_capacity, old.level_capacity)]
         chunk = max(1, min(64, pairs.shape[0]))
         if old is not None and old.levels == levels:
+            level_capacity = [max(c, o) for c, o in zip(level_capacity, old.level_capacity)]
             chunk = max(chunk, old.chunk)
         # the leaf pairs are processed in chunks of `chunk`
         level_capacity[-1] = -(-level_capacity[-1] // chunk) * chunk

@@ -46,14 +46,14 @@ PROBLEMS = {
     "strong-shock": ((1.0, 0.0, 1000.0), (1.0, 0.0, 0.01), (0.0031, 0.0061, 0.0091),
                      "Problem 3, strong shock (P = 1000 / 0.01)", "periodic"),
 }
-BUFFER_SUPPORTS = 3.0
+BUFFER_SUPPORTS = 3.0  # width of a frozen end buffer in kernel supports of its particles
 # Defaults chosen from the issue-8 sweep (experiments/results/tradeoff.md): eta = 1.0 with
 # the Cullen & Dehnen (2010) switch beats eta = 1.2 without a switch on all three problems
 # at 400/unit (volume-weighted L1 rho: Sod 5.06e-3 vs 6.59e-3, Problem 2 4.36e-3 vs
 # 5.55e-3, Problem 3 1.14e-2 vs 1.23e-2) for ~25 % more steps. `switch=none eta=1.2`
 # restores the SPEC's constant-alpha Monaghan viscosity.
 DEFAULT_ETA = 1.0
-DEFAULT_SWITCH = "cullen-dehnen"  # width of a frozen end buffer in kernel supports of its particles
+DEFAULT_SWITCH = "cullen-dehnen"
 
 
 def _positions(rho_l, rho_r, resolution, setup):
