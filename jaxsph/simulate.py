@@ -366,7 +366,8 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
                     # (NaN), and a list whose reference positions are NaN never goes stale.
                     radius = max(float(model.radius(state)), float(model.radius(new_state)))
                     sized = nbrs
-                    if bool(_finite(new_state)):
+                    # Only searches that take `previous` (variable_h) can use the sizing.
+                    if model.search.variable_h and bool(_finite(new_state)):
                         sized = _reallocate(model, new_state.position, radius,
                                             new_state.smoothing_length, retries, nbrs)
                     nbrs = _reallocate(model, state.position, radius, state.smoothing_length,
