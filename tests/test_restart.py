@@ -135,7 +135,12 @@ def test_sigkill_during_writes_leaves_complete_files(tmp_path):
     script = tmp_path / "writer.py"
     script.write_text(WRITER)
     killed_mid_write = 0
-    for trial, delay in enumerate((0.05, 0.13, 0.29)):
+    # At least three kills at spread-out moments, and more until one lands inside a write
+    # (on a fast, quiet machine a write is short enough for a kill to miss it by chance).
+    delays = (0.05, 0.13, 0.29, 0.02, 0.09, 0.17, 0.23, 0.07, 0.11, 0.19, 0.31, 0.03)
+    for trial, delay in enumerate(delays):
+        if trial >= 3 and killed_mid_write:
+            break
         folder = tmp_path / f"trial{trial}"
         folder.mkdir()
         proc = subprocess.Popen([sys.executable, str(script), "400000", str(folder)],
