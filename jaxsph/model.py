@@ -130,8 +130,13 @@ SUBSET_GROWTH = 1.25
 
 
 def _in_gather_radius(model, state, pairs, radius):
-    """[P] bool: the candidate lies inside its receiving particle's gather radius."""
-    return pairs.r < pairs.at_i(model.gather_radius(state.smoothing_length, radius))
+    """[P] bool: the candidate lies inside the gather radius of either particle,
+    r_ij < max(G_i, G_j). Symmetric, so the subset holds every force pair
+    (r < support max(h_i, h_j) with the solved h, which the solve keeps inside G) and the
+    force subset can be compacted from it; the scatter-only pairs it adds lie outside
+    the receiving particle's support and add exact zeros to its density."""
+    g = model.gather_radius(state.smoothing_length, radius)
+    return pairs.r < jnp.maximum(pairs.at_i(g), pairs.at_j(g))
 
 
 def _subset_counts_impl(model, state, nbrs):
@@ -186,10 +191,11 @@ def evaluate(model: Model, state, nbrs: NeighbourList, params):
     """Rates of `state`: (Rates, Fields, dt_max [], updated NeighbourList).
 
     The candidate pairs (search radius, skin, head-room) are compacted twice, in order:
-    into the pairs inside the gather radius for the density stage, and into the pairs
-    inside the kernel support (r < support max(h_i, h_j), solved h) for the terms, which
-    also see the candidates as `pairs.wide`. Dropped pairs contribute exact zeros, so the
-    rates are those of the full list bit for bit, for a fraction of the work. A subset
+    into the pairs inside either particle's gather radius for the density stage, and from
+    those into the pairs inside the kernel support (r < support max(h_i, h_j), solved h)
+    for the terms, which also see the gather pairs as `pairs.wide` (the Cullen-Dehnen
+    signal speed). Dropped pairs contribute exact zeros, so the density and forces are
+    those of the full list bit for bit, for a fraction of the work. A subset
     that outgrows its capacity sets `did_overflow` (the host re-allocates).
     """
     if state.counts is None:
@@ -214,16 +220,17 @@ def gas_stage(model: Model, state, nbrs: NeighbourList, params):
     nbrs = model.search.update_h(state.position, radius, nbrs, state.smoothing_length)
     pairs = make_pairs(state.position, nbrs, model.displacement_fn)
     overflow = jnp.asarray(False)
-    gather = pairs
+    in_gather = _in_gather_radius(model, state, pairs, radius)
     if nbrs.gather_capacity is not None:
-        gather, full = pairs.select(_in_gather_radius(model, state, pairs, radius),
-                                   nbrs.gather_capacity)
+        gather, full = pairs.select(in_gather, nbrs.gather_capacity)
         overflow = overflow | full
+    else:   # the same pairs, masked in place: the terms see one set either way
+        gather = pairs.replace(mask=pairs.mask & in_gather)
     fields = model.fields_fn(state, gather, params)
-    force = pairs
+    force = pairs   # (uncompacted: every candidate; the terms' sums equal the compacted ones)
     if nbrs.force_capacity is not None:
-        near = within_support(model.kernel, pairs, fields.smoothing_length)
-        force, full = pairs.select(near, nbrs.force_capacity)
-        force = force.replace(wide=pairs)
+        near = within_support(model.kernel, gather, fields.smoothing_length)
+        force, full = gather.select(near, nbrs.force_capacity)
         overflow = overflow | full
+    force = force.replace(wide=gather)
     return fields, force, nbrs.replace(did_overflow=nbrs.did_overflow | overflow)

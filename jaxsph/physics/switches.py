@@ -165,11 +165,11 @@ def cullen_dehnen(kernel: Kernel) -> Switch:
         h = fields.smoothing_length
         xi = balsara_factor(div, curl, fields.sound_speed, h)
         a = (xi * jnp.maximum(-div, 0.0)) ** 2
-        # v_sig,i runs over every listed candidate (r < (1 + skin) R_i, R_i the search's
-        # radius, 1.25 x the support), not only r < support max(h_i, h_j): the default's
-        # measured accuracy was obtained so (restricting it raises Sod's L1(v) at 200/unit
-        # from 2.31e-2 to 3.67e-2 with the same decay); a search-independent definition
-        # needs the switch re-tuned.
+        # v_sig,i runs over the density stage's gather pairs, r < max(G_i, G_j) (`pairs.wide`,
+        # Model.evaluate; G_i = 1.25 supports of the evaluation's starting h with the tree
+        # and sorted searches), not only r < support max(h_i, h_j): the default's accuracy
+        # was measured with a window at least this wide (restricting it to the support
+        # raised Sod's L1(v) at 200/unit from 2.31e-2 to 3.67e-2 with the same decay).
         wide = pairs if pairs.wide is None else pairs.wide
         v_sig = jnp.maximum(wide.max(signal_speed(state, fields, wide)[0]),
                             fields.sound_speed)
