@@ -46,7 +46,8 @@ class SmoothingSolution(NamedTuple):
       limited: [n] bool, True where the root lies beyond the neighbour list's coverage
         h_max: h is then held at h_max (a complete neighbourhood, constraint not met);
         the search radius follows h, so the next evaluation can grow h further.
-      converged: [n] bool, the last Newton step was below the tolerance (or limited).
+      converged: [n] bool, the last step was below the tolerance, or a Newton step below
+        its square root (or the particle is limited).
     """
 
     smoothing_length: Array
@@ -122,8 +123,10 @@ def solve_smoothing_length(kernel: Kernel, mass, smoothing_length, pairs: Pairs,
     hi = h_max); a Newton step
     that leaves the bracket (or is not finite, e.g. Omega = 0 for a particle alone in its
     support) is replaced by bisection, so it converges from any start in (0, h_max].
-    Stops when every |dh| <= tolerance h (tolerance floored at 8 eps of the dtype) or after
-    `max_iterations` passes (`lax.while_loop`; from the previous step's h: 3-4 passes).
+    Stops when every |dh| <= tolerance h (tolerance floored at 8 eps of the dtype), or
+    <= sqrt(tolerance) h for a Newton step (its error left is ~ its square, and the final
+    pass is one more Newton step), or after `max_iterations` passes (`lax.while_loop`;
+    from the previous step's h: 2-3 passes).
 
     Differentiation: implicit. The loop runs on stopped gradients; one final pass at the
     root h* takes one more Newton step in log h with the slope held constant,
@@ -156,6 +159,7 @@ def solve_smoothing_length(kernel: Kernel, mass, smoothing_length, pairs: Pairs,
     dim = kernel.dim
     dtype = jnp.result_type(smoothing_length)
     tol = max(float(tolerance), 8.0 * float(jnp.finfo(dtype).eps))
+    sqrt_tol = math.sqrt(tol)
     sg = lax.stop_gradient
     m_c, pairs_c = sg(mass), jax.tree_util.tree_map(sg, pairs)
     h_cap = jnp.full_like(smoothing_length, jnp.inf) if h_max is None else \
@@ -185,7 +189,11 @@ def solve_smoothing_length(kernel: Kernel, mass, smoothing_length, pairs: Pairs,
                            jnp.where(lo > 0, jnp.sqrt(lo * hi), 0.5 * hi))
         h_new = jnp.where(inside, newton, jnp.where(try_cap, h_cap, bisect))
         h_new = jnp.maximum(jnp.where(g == 0, h, h_new), h_floor)
-        converged = jnp.abs(h_new - h) <= tol * h
+        # A Newton step of relative size delta leaves an error ~ delta^2 (quadratic
+        # convergence), and the final pass below takes one more Newton step: a Newton step
+        # below sqrt(tol) already ends the loop with the root to ~tol^2 (one pass fewer).
+        change = jnp.abs(h_new - h)
+        converged = (change <= tol * h) | (inside & (change <= sqrt_tol * h))
         return h_new, lo, hi, converged, it + 1
 
     def cond(carry):
