@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from jax import lax
 from jax.ad_checkpoint import checkpoint_name
 
-from jaxsph.density import density_sum, fields_from_density
+from jaxsph.density import fields_from_density
 from jaxsph.kernels import Kernel
 from jaxsph.state import Fields, Pairs, State
 
@@ -96,18 +96,25 @@ def _check_config(kernel: Kernel, eta, tolerance, max_iterations, radius_factor)
         raise ValueError(f"radius factor must be a number >= 1, got {radius_factor!r}")
 
 
-def _density_and_derivatives(kernel: Kernel, mass, h, pairs: Pairs):
-    """(rho, d rho/dh, d^2 rho/dh^2), each [n]. rho_i depends on h_i alone, so a jvp with
-    a tangent of ones gives the diagonal derivatives."""
+def _w_derivatives(w_fn, h, order: int):
+    """(w, dw/dh, ..., d^order w/dh^order) of an elementwise w_fn at h, by nested jvps
+    with tangents of ones (each value depends on its own h alone)."""
+    if order == 0:
+        return (w_fn(h),)
+    primal, tangent = jax.jvp(lambda h_: _w_derivatives(w_fn, h_, order - 1), (h,),
+                              (jnp.ones_like(h),))
+    return primal + (tangent[-1],)
 
-    def rho_fn(h_):
-        return density_sum(kernel, mass, h_, pairs)
 
-    def rho_and_slope(h_):
-        return jax.jvp(rho_fn, (h_,), (jnp.ones_like(h_),))
-
-    (rho, drho), (_, d2rho) = jax.jvp(rho_and_slope, (h,), (jnp.ones_like(h),))
-    return rho, drho, d2rho
+def _density_and_derivatives(kernel: Kernel, mass, h, pairs: Pairs, order: int = 2):
+    """(rho, d rho/dh, ..., d^order rho/dh^order), each [n] (rho_i depends on h_i alone):
+    the density sum (`density.density_sum`) and its h-derivatives, the pair terms of all
+    of them reduced in one `Pairs.sums` (one scatter instead of order + 1)."""
+    own = _w_derivatives(lambda h_: mass * kernel.w(0.0, h_), h, order)
+    m_j = pairs.at_j(mass)
+    per_pair = _w_derivatives(lambda h_: kernel.w(pairs.r, h_), pairs.at_i(h), order)
+    summed = pairs.sums(*(m_j * w for w in per_pair))
+    return tuple(a + b for a, b in zip(own, summed))
 
 
 def solve_smoothing_length(kernel: Kernel, mass, smoothing_length, pairs: Pairs, *,
@@ -170,7 +177,7 @@ def solve_smoothing_length(kernel: Kernel, mass, smoothing_length, pairs: Pairs,
     log_target_c = sg(log_target)
 
     def newton_quantities(h, m, p, log_t):
-        rho, drho = jax.jvp(lambda h_: density_sum(kernel, m, h_, p), (h,), (jnp.ones_like(h),))
+        rho, drho = _density_and_derivatives(kernel, m, h, p, order=1)
         g = jnp.log(rho) + dim * jnp.log(h) - log_t
         slope = dim + h * drho / rho                            # dG/dlog h = d Omega
         return rho, drho, g, slope

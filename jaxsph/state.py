@@ -183,6 +183,26 @@ class Pairs:
         return jax.ops.segment_sum(self._masked(values, 0), self.i, num_segments=self.n,
                                    indices_are_sorted=True)
 
+    def sums(self, *values):
+        """Several `sum`s in one reduction: values[k] [P] or [P, m_k] -> [n] or [n, m_k].
+
+        The columns are stacked and reduced by one segment sum, so each result equals its
+        separate `sum` bit for bit (every column adds the same terms in the same order),
+        while XLA's CPU scatter costs about as much for [P, 4] as for one [P] column
+        (the hydro term with its two sums fused: 2x faster; results/pair_reductions.md).
+        """
+        cols = [v[:, None] if v.ndim == 1 else v.reshape(v.shape[0], -1)
+                for v in map(jnp.asarray, values)]
+        dtype = jnp.result_type(*cols)
+        total = self.sum(jnp.concatenate([c.astype(dtype) for c in cols], axis=1))
+        out, start = [], 0
+        for v, c in zip(values, cols):
+            width = c.shape[1]
+            part = total[:, start:start + width]
+            out.append(part[:, 0] if jnp.ndim(v) == 1 else part.reshape((self.n,) + v.shape[1:]))
+            start += width
+        return tuple(out)
+
     def max(self, values, initial=0.0):
         """max(initial, max_j values_ij) per receiving particle: [P] -> [n]."""
         out = jax.ops.segment_max(self._masked(values, initial), self.i,

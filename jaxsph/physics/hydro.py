@@ -53,10 +53,11 @@ def hydro(kernel: Kernel, *, symmetrise: bool = False, grad_h: bool = False) -> 
         grad_w = symmetric_grad_w(kernel, pairs, fields.smoothing_length, symmetrise)
         p_rho2 = fields.pressure / fields.density**2
         m_j = pairs.at_j(state.mass)
-        acc = -pairs.sum((m_j * (pairs.at_i(p_rho2) + pairs.at_j(p_rho2)))[:, None] * grad_w)
         v_ij = relative_velocity(state.velocity, pairs)
-        du = p_rho2 * pairs.sum(m_j * jnp.sum(v_ij * grad_w, axis=-1))
-        return Rates(acc, du, {})
+        acc, du = pairs.sums(
+            -(m_j * (pairs.at_i(p_rho2) + pairs.at_j(p_rho2)))[:, None] * grad_w,
+            m_j * jnp.sum(v_ij * grad_w, axis=-1))
+        return Rates(acc, p_rho2 * du, {})
 
     def rates_grad_h(state, fields, pairs, params):
         h = fields.smoothing_length
@@ -64,11 +65,11 @@ def hydro(kernel: Kernel, *, symmetrise: bool = False, grad_h: bool = False) -> 
         grad_j = kernel.grad_w(pairs.dx, pairs.r, pairs.at_j(h))       # grad W_ij(h_j)
         a = fields.pressure / (fields.omega * fields.density**2)
         m_j = pairs.at_j(state.mass)
-        acc = -pairs.sum(m_j[:, None] * (pairs.at_i(a)[:, None] * grad_i
-                                          + pairs.at_j(a)[:, None] * grad_j))
         v_ij = relative_velocity(state.velocity, pairs)
-        du = a * pairs.sum(m_j * jnp.sum(v_ij * grad_i, axis=-1))
-        return Rates(acc, du, {})
+        acc, du = pairs.sums(
+            -m_j[:, None] * (pairs.at_i(a)[:, None] * grad_i + pairs.at_j(a)[:, None] * grad_j),
+            m_j * jnp.sum(v_ij * grad_i, axis=-1))
+        return Rates(acc, a * du, {})
 
     def dt_limits(state, fields, pairs, params):
         # Courant condition with the pairwise approach speed added to c_i: without it an

@@ -67,16 +67,18 @@ def velocity_gradients(kernel: Kernel, state, fields, pairs):
     v_ij = relative_velocity(state.velocity, pairs)
     m_j = pairs.at_j(state.mass)
     scale = -1.0 / (fields.omega * fields.density)
-    div = scale * pairs.sum(m_j * jnp.sum(v_ij * grad_w, axis=-1))
+    div_ij = m_j * jnp.sum(v_ij * grad_w, axis=-1)
     dim = state.position.shape[1]
     if dim == 1:
+        div = scale * pairs.sum(div_ij)
         curl = jnp.zeros_like(div)
     elif dim == 2:
         cross = v_ij[:, 0] * grad_w[:, 1] - v_ij[:, 1] * grad_w[:, 0]
-        curl = jnp.abs(scale * pairs.sum(m_j * cross))
+        div, curl = pairs.sums(div_ij, m_j * cross)
+        div, curl = scale * div, jnp.abs(scale * curl)
     else:
-        cross = jnp.cross(v_ij, grad_w)
-        vec = scale[:, None] * pairs.sum(m_j[:, None] * cross)
+        div, vec = pairs.sums(div_ij, m_j[:, None] * jnp.cross(v_ij, grad_w))
+        div, vec = scale * div, scale[:, None] * vec
         sq = jnp.sum(vec**2, axis=-1)
         positive = sq > 0
         curl = jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)

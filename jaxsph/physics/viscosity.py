@@ -83,9 +83,8 @@ def _pair_factor(switch, state, fields, pairs, params):
 def _viscous_rates(kernel, symmetrise, state, fields, pairs, pi_ij, v_ij):
     m_pi = jnp.where(pairs.mask, pairs.at_j(state.mass) * pi_ij, 0.0)
     grad_w = symmetric_grad_w(kernel, pairs, fields.smoothing_length, symmetrise)
-    acc = -pairs.sum(m_pi[:, None] * grad_w)
-    du = 0.5 * pairs.sum(m_pi * jnp.sum(v_ij * grad_w, axis=-1))
-    return Rates(acc, du, {})
+    acc, du = pairs.sums(-m_pi[:, None] * grad_w, m_pi * jnp.sum(v_ij * grad_w, axis=-1))
+    return Rates(acc, 0.5 * du, {})
 
 
 def _check(symmetrise, switch, who):
