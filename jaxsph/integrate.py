@@ -19,6 +19,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxsph.state import integrated
+
 
 class StepInfo(NamedTuple):
     dt: jax.Array       # [] step taken
@@ -27,7 +29,8 @@ class StepInfo(NamedTuple):
 
 def _advance(base, slope, rates, dt, shift_fn, smoothing_length):
     """base + dt * d/dt, with positions moved by slope.velocity."""
-    extra = {k: v + dt * rates.extra[k] for k, v in base.extra.items()} if base.extra else {}
+    extra = {k: v + dt * rates.extra[k] if integrated(v) else v
+             for k, v in base.extra.items()} if base.extra else {}
     return base.replace(
         position=jax.vmap(shift_fn)(base.position, dt * slope.velocity),
         velocity=base.velocity + dt * rates.acceleration,
@@ -137,7 +140,8 @@ def leapfrog(evaluate_fn, shift_fn, operator=None):
     """
 
     def kick(base, rates, dt):
-        extra = {k: v + dt * rates.extra[k] for k, v in base.extra.items()} if base.extra else {}
+        extra = {k: v + dt * rates.extra[k] if integrated(v) else v
+                 for k, v in base.extra.items()} if base.extra else {}
         return base.replace(velocity=base.velocity + dt * rates.acceleration,
                             internal_energy=base.internal_energy + dt * rates.energy_rate,
                             extra=extra)

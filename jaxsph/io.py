@@ -46,7 +46,14 @@ import h5py
 import numpy as np
 
 from jaxsph import units as _units
-from jaxsph.state import PARTICLE_TYPES, SWIFT_PART_TYPE, State
+from jaxsph.state import (
+    BIRTH_TIME,
+    INITIAL_MASS,
+    PARTICLE_TYPES,
+    SWIFT_PART_TYPE,
+    State,
+    cast_extra,
+)
 
 # SWIFT name, then the names of the earlier (GADGET-style) layout that are still read.
 NAMES = {
@@ -73,6 +80,10 @@ DESCRIPTIONS = {
 }
 COLLISIONLESS_FIELDS = ("Coordinates", "Velocities", "Masses", "ParticleIDs")
 ALLOWED_EXTRA_UNITS = {"alpha": (0, 0, 0)}
+STAR_DIMENSIONS = {"BirthTimes": (0, 0, 1), "InitialMasses": (1, 0, 0)}
+STAR_DESCRIPTIONS = {
+    "BirthTimes": "Times at which the stars were born (a star slot not yet used: mass 0)",
+    "InitialMasses": "Masses of the star particles at birth"}
 
 
 def code_version() -> str:
@@ -209,6 +220,12 @@ def write_snapshot(path, state: State, fields=None, *, box=None, meta: dict | No
                 put("Velocities", _pad3(state.velocity))
                 put("Masses", np.asarray(state.mass))
                 put("ParticleIDs", ids)
+                if name == "stars":     # SWIFT's names (EAGLE/GEAR star particles)
+                    for key, field in ((BIRTH_TIME, "BirthTimes"),
+                                       (INITIAL_MASS, "InitialMasses")):
+                        if key in state.extra:
+                            put(field, np.asarray(state.extra[key]), STAR_DIMENSIONS[field],
+                                STAR_DESCRIPTIONS[field])
                 if name != "gas":
                     continue
                 put("InternalEnergies", np.asarray(state.internal_energy))
@@ -385,7 +402,7 @@ def read_snapshot(path, *, dtype=None):
             internal_energy=jnp.asarray(data["InternalEnergies"], dtype),
             smoothing_length=jnp.asarray(data["SmoothingLengths"], dtype),
             time=jnp.asarray(header["time"], dtype),
-            extra={k: jnp.asarray(v, dtype) for k, v in extra.items()})
+            extra={k: cast_extra(v, dtype) for k, v in extra.items()})
     return state, info
 
 
@@ -438,5 +455,5 @@ def _read_typed(f, path, header, ours, dtype):
                   internal_energy=jnp.asarray(np.concatenate(parts["InternalEnergies"]), dtype),
                   smoothing_length=jnp.asarray(h, dtype),
                   time=jnp.asarray(header["time"], dtype),
-                  extra={k: jnp.asarray(v, dtype) for k, v in extra.items()}, counts=counts)
+                  extra={k: cast_extra(v, dtype) for k, v in extra.items()}, counts=counts)
     return state, info

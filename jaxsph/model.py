@@ -25,7 +25,7 @@ from jaxsph.neighbours.base import pair_capacity
 from jaxsph.physics.common import within_support
 from jaxsph.physics.term import Term, compose
 from jaxsph.space import Box, from_box
-from jaxsph.state import Fields, gas_view, pad_rows
+from jaxsph.state import BIRTH_TIME, Fields, cast_extra, gas_view, pad_rows
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -70,6 +70,13 @@ class Model:
         return self.kernel.support * jnp.max(state.smoothing_length)
 
     @property
+    def empty_slots(self) -> bool:
+        """Gas rows may be empty (mass 0, converted into stars; state.py): only when a term
+        declares the star fields (physics.star_formation). Static: without it the gas stage
+        compiles as before."""
+        return BIRTH_TIME in (self.term.extra_init or {})
+
+    @property
     def evolved_fields(self) -> tuple:
         """Every State.extra field the model needs: `extra_fields` plus the terms' own."""
         declared = tuple(self.term.extra_init or ())
@@ -84,8 +91,10 @@ class Model:
             return state
         extra = dict(state.extra)
         for key, init in missing.items():
-            value = jnp.asarray(init(state, params), state.internal_energy.dtype)
-            extra[key] = jnp.broadcast_to(value, state.internal_energy.shape)
+            value = cast_extra(init(state, params), state.internal_energy.dtype)
+            if value.ndim == 0 or value.shape[0] != state.n:   # a per-particle field
+                value = jnp.broadcast_to(value, state.internal_energy.shape)
+            extra[key] = value
         return state.replace(extra=extra)
 
     def gather_radius(self, smoothing_length, radius):
@@ -219,6 +228,11 @@ def gas_stage(model: Model, state, nbrs: NeighbourList, params):
     radius = model.radius(state)
     nbrs = model.search.update_h(state.position, radius, nbrs, state.smoothing_length)
     pairs = make_pairs(state.position, nbrs, model.displacement_fn)
+    occupied = None
+    if model.empty_slots:
+        # An empty gas row (mass 0) has no pairs: nobody sees it, it sees nobody.
+        occupied = state.mass > 0
+        pairs = pairs.replace(mask=pairs.mask & pairs.at_i(occupied) & pairs.at_j(occupied))
     overflow = jnp.asarray(False)
     in_gather = _in_gather_radius(model, state, pairs, radius)
     if nbrs.gather_capacity is not None:
@@ -227,6 +241,8 @@ def gas_stage(model: Model, state, nbrs: NeighbourList, params):
     else:   # the same pairs, masked in place: the terms see one set either way
         gather = pairs.replace(mask=pairs.mask & in_gather)
     fields = model.fields_fn(state, gather, params)
+    if occupied is not None:
+        fields = empty_fields(fields, occupied)
     force = pairs   # (uncompacted: every candidate; the terms' sums equal the compacted ones)
     if nbrs.force_capacity is not None:
         near = within_support(model.kernel, gather, fields.smoothing_length)
@@ -234,3 +250,15 @@ def gas_stage(model: Model, state, nbrs: NeighbourList, params):
         overflow = overflow | full
     force = force.replace(wide=gather)
     return fields, force, nbrs.replace(did_overflow=nbrs.did_overflow | overflow)
+
+
+def empty_fields(fields: Fields, occupied) -> Fields:
+    """`fields` with every empty gas row (occupied [n] False) set to density 1 (a finite
+    placeholder: nothing divides by 0), pressure and sound speed 0, omega 1, so its rates
+    are 0, it sets no dt limit and the terms' pair sums never see it (no pairs)."""
+    def put(value, fill):
+        return jnp.where(occupied, value, jnp.asarray(fill, value.dtype))
+
+    return fields.replace(density=put(fields.density, 1.0), pressure=put(fields.pressure, 0.0),
+                          sound_speed=put(fields.sound_speed, 0.0),
+                          omega=put(fields.omega, 1.0))

@@ -29,7 +29,7 @@ from jaxsph.physics import gravity as _gravity
 from jaxsph.physics import hydro as _hydro
 from jaxsph.physics import viscosity as _viscosity
 from jaxsph.physics.term import compose
-from jaxsph.state import gas_view
+from jaxsph.state import CAPACITY_FLAGS, gas_view
 from jaxsph.validate import check_params, check_run_setup, check_state
 
 # The physics dt may not fall below DT_MIN_RELATIVE * (t_end - t_0), nor below
@@ -67,6 +67,27 @@ class TimeStepError(RuntimeError):
 
 class StepLimitError(RuntimeError):
     """The run needed more steps than `max_steps` allowed."""
+
+
+class CapacityError(RuntimeError):
+    """A static capacity (state.CAPACITY_FLAGS: the star slots) was exceeded in a chunk.
+
+    Attributes: field (the flag), count, state (the chunk's end state, flag set).
+    """
+
+    def __init__(self, message, *, field=None, count=None, state=None):
+        super().__init__(message)
+        self.field, self.count, self.state = field, count, state
+
+
+def check_capacity(state) -> None:
+    """Host, after a chunk: raise CapacityError when a State.extra capacity flag is set."""
+    for key, what in CAPACITY_FLAGS.items():
+        if key in state.extra:
+            count = int(jnp.sum(state.extra[key]))
+            if count:
+                raise CapacityError(f"{count} {what} (by t = {float(state.time):.6g})",
+                                    field=key, count=count, state=state)
 
 
 @dataclasses.dataclass
@@ -489,7 +510,8 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
       RunResult.
     Raises:
       ValueError on bad input (before compilation); NonFiniteError, TimeStepError,
-      StepLimitError, RuntimeError (neighbour list keeps overflowing) during the run.
+      StepLimitError, CapacityError (star slots exhausted), RuntimeError (neighbour list
+      keeps overflowing) during the run.
     """
     times = check_run_arguments(state, params, output_times, steps_per_chunk)
     t0 = float(state.time)
@@ -559,6 +581,7 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
                                         step=steps + 1, time=float(new_state.time),
                                         dt_max=float(info["dt_max"]), dt_min=dt_min,
                                         report=report, state=new_state)
+                check_capacity(new_state)
                 if steps > max_steps:
                     raise StepLimitError(f"more than max_steps = {max_steps} steps before "
                                          f"t = {t_target}; reached t = {float(new_state.time):.6g}")

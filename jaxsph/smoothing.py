@@ -166,7 +166,11 @@ def solve_smoothing_length(kernel: Kernel, mass, smoothing_length, pairs: Pairs,
         jnp.broadcast_to(sg(jnp.asarray(h_max, dtype)), smoothing_length.shape)
     h_floor = jnp.zeros_like(smoothing_length) if h_min is None else \
         jnp.broadcast_to(sg(jnp.asarray(h_min, dtype)), smoothing_length.shape)
-    log_target = jnp.log(mass) + dim * jnp.log(jnp.asarray(eta, dtype))  # log(m eta^d)
+    # An empty slot (mass 0, a gas particle converted into a star; state.py) keeps its h:
+    # the constraint has no root for it (log 0), so the loop and the final pass skip it.
+    empty = sg(mass) <= 0
+    log_target = jnp.log(jnp.where(empty, 1.0, mass)) + dim * jnp.log(
+        jnp.asarray(eta, dtype))                                        # log(m eta^d)
     log_target_c = sg(log_target)
 
     def newton_quantities(h, m, p, log_t):
@@ -189,11 +193,12 @@ def solve_smoothing_length(kernel: Kernel, mass, smoothing_length, pairs: Pairs,
                            jnp.where(lo > 0, jnp.sqrt(lo * hi), 0.5 * hi))
         h_new = jnp.where(inside, newton, jnp.where(try_cap, h_cap, bisect))
         h_new = jnp.maximum(jnp.where(g == 0, h, h_new), h_floor)
+        h_new = jnp.where(empty, h, h_new)
         # A Newton step of relative size delta leaves an error ~ delta^2 (quadratic
         # convergence), and the final pass below takes one more Newton step: a Newton step
         # below sqrt(tol) already ends the loop with the root to ~tol^2 (one pass fewer).
         change = jnp.abs(h_new - h)
-        converged = (change <= tol * h) | (inside & (change <= sqrt_tol * h))
+        converged = (change <= tol * h) | (inside & (change <= sqrt_tol * h)) | empty
         return h_new, lo, hi, converged, it + 1
 
     def cond(carry):
@@ -211,7 +216,7 @@ def solve_smoothing_length(kernel: Kernel, mass, smoothing_length, pairs: Pairs,
     g = jnp.log(rho) + dim * jnp.log(h_star) - log_target
     slope = sg(dim + h_star * drho / rho)
     limited = ((h_star >= h_cap) & (g < 0)) | ((h_star <= h_floor) & (g > 0))
-    ok = (slope > 1e-3 * dim) & ~limited
+    ok = (slope > 1e-3 * dim) & ~limited & ~empty
     step = jnp.where(ok, -g / jnp.where(ok, slope, 1.0), 0.0)
     h = h_star * jnp.exp(step)
     delta = h - h_star

@@ -11,6 +11,13 @@ gas, the layout of a pure SPH run). Every per-particle array has a row per parti
 type; `gas_view` is the gas block alone, which is all that density, h, neighbour search,
 hydro and the operators ever see (physics.term.compose); gravity terms act on all rows.
 Collisionless rows carry internal_energy = 0 and smoothing_length = 0 (they have no h).
+
+Empty slots (star formation, physics.star_formation): a State may hold rows of mass 0 --
+a gas particle converted into a star (its row stays, "empty", excluded from density, h and
+hydro by `model.gas_stage`) and a star slot not yet used (`with_star_slots`). Arrays never
+change shape: a conversion moves the mass from a gas row into a free star row (GADGET marks
+converted particles with mass 0 the same way before it compacts them). State.extra fields
+that are not floating point (a PRNG key) are carried, never integrated (`integrated`).
 """
 
 from __future__ import annotations
@@ -28,6 +35,22 @@ Array = jax.Array
 # Block order in a State; SWIFT/GADGET PartType number of each (io.py writes one group each).
 PARTICLE_TYPES = ("gas", "dark_matter", "stars")
 SWIFT_PART_TYPE = {"gas": 0, "dark_matter": 1, "stars": 4}
+# State.extra fields of the star rows (physics.star_formation; io.py writes them to
+# PartType4 under SWIFT's names BirthTimes, InitialMasses).
+BIRTH_TIME, INITIAL_MASS = "birth_time", "initial_mass"
+# State.extra fields counting, per particle, what did not fit a static capacity: a run stops
+# with simulate.CapacityError when one is > 0 (problems travel as flags, never silently).
+STAR_OVERFLOW = "star_overflow"
+CAPACITY_FLAGS = {STAR_OVERFLOW: (
+    "gas particle(s) drawn to become stars found no free star slot (the conversion was not "
+    "made); give the state more slots: physics.star_formation.with_star_slots(state, "
+    "capacity)")}
+
+
+def integrated(value) -> bool:
+    """True for a State.extra field the integrators advance with its rate (floating point);
+    an integer field (a PRNG key) is only carried."""
+    return jnp.issubdtype(jnp.result_type(value), jnp.inexact)
 
 
 def _register(cls):
@@ -290,8 +313,17 @@ def make_state(position, velocity, mass, internal_energy, smoothing_length, time
                  internal_energy=per_particle(internal_energy),
                  smoothing_length=per_particle(smoothing_length),
                  time=jnp.asarray(time, dtype),
-                 extra={k: jnp.asarray(v, dtype) for k, v in (extra or {}).items()},
+                 extra={k: cast_extra(v, dtype) for k, v in (extra or {}).items()},
                  counts=_check_counts(counts, n))
+
+
+def cast_extra(value, dtype):
+    """A State.extra value in the state's float `dtype`; integer fields (a PRNG key) keep
+    their integer dtype."""
+    value = jnp.asarray(value)
+    if jnp.issubdtype(value.dtype, jnp.integer) or value.dtype == bool:
+        return value
+    return value.astype(dtype)
 
 
 def _check_counts(counts, n):

@@ -58,7 +58,7 @@ from jaxsph.density import fields_from_density
 from jaxsph.model import Model
 from jaxsph.neighbours import make_pairs
 from jaxsph.physics.common import within_support
-from jaxsph.state import Fields, Rates
+from jaxsph.state import Fields, Rates, integrated
 
 LEVELS = 29                 # ticks per output interval: 2^29 (int32 sums stay below 2^31)
 NEIGHBOUR_BIN_RATIO = 2     # Saitoh & Makino (2009): k_i >= max_j k_j - 2 (factor 4 in dt)
@@ -246,7 +246,7 @@ def _kick(state, rates, dt, mask):
     """v, u, extra += dt [n] * rates where mask [n]."""
     dt = jnp.where(mask, dt, 0.0)
     extra = {k: v + dt.reshape((-1,) + (1,) * (v.ndim - 1)) * rates.extra[k]
-             for k, v in state.extra.items()} if state.extra else {}
+             if integrated(v) else v for k, v in state.extra.items()} if state.extra else {}
     return state.replace(velocity=state.velocity + dt[:, None] * rates.acceleration,
                          internal_energy=state.internal_energy + dt * rates.energy_rate,
                          extra=extra)

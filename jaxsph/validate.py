@@ -19,8 +19,8 @@ def check_state(state) -> None:
     """Raise ValueError naming the first problem with an initial state.
 
     Checks shapes ([n, dim] position and velocity, [n] per-particle fields, [] time),
-    finiteness of every field, mass > 0, and for the gas rows smoothing_length > 0 and
-    internal_energy >= 0.
+    finiteness of every field, mass > 0 (>= 0 with a star block: empty slots), and for the
+    gas rows smoothing_length > 0 and internal_energy >= 0.
     """
     position = np.asarray(state.position)
     if position.ndim != 2 or position.shape[1] not in (1, 2, 3):
@@ -64,7 +64,11 @@ def check_state(state) -> None:
         raise ValueError(f"counts {counts!r} (n_gas, n_dark_matter, n_stars) must add up to "
                          f"the n = {n} particles")
     n_gas = n if counts is None else counts[0]
-    for name, strict in (("mass", True), ("smoothing_length", True), ("internal_energy", False)):
+    # A State with a star block may hold empty slots of mass 0 (state.py: converted gas,
+    # unused star slots); elsewhere every mass is > 0.
+    slots = counts is not None and counts[2] > 0
+    for name, strict in (("mass", not slots), ("smoothing_length", True),
+                         ("internal_energy", False)):
         value = np.asarray(getattr(state, name))
         if name != "mass":      # h and u belong to the gas (collisionless rows hold 0)
             value = value[:n_gas]
