@@ -8,7 +8,8 @@ largest dt the physics allows (min of every term's max_dt), shortened so that
 is Strang-split around the hydro step: op(dt/2), hydro step of dt, op(dt/2) (Strang 1968),
 with dt the limit at the start of the step. After the first half the rates are evaluated
 again at the operated state (one more evaluation per step), so the hydro step starts from
-it; the second half uses the density at the end of the step (leapfrog: evaluated there;
+it, with dt shortened to that state's limit where the operator lowered it (a supernova's
+heated gas: its signal speed sets the step; the split is then first order in that step); the second half uses the density at the end of the step (leapfrog: evaluated there;
 rk2: rho_end = rho_mid^2 / rho_0, extrapolated to second order from the two evaluations).
 """
 
@@ -71,7 +72,8 @@ def rk2(evaluate_fn, shift_fn, operator=None):
         dt, hits = clip_step(dt_max, state.time, t_target)
         if operator is not None:
             state = operator(state, fields, params, 0.5 * dt)
-            rates, fields, _, nbrs = evaluate_fn(state, nbrs, params)
+            rates, fields, dt_after, nbrs = evaluate_fn(state, nbrs, params)
+            dt, hits = clip_step(jnp.minimum(dt_max, dt_after), state.time, t_target)
         start_fields = fields
         half = _advance(state, state, rates, 0.5 * dt, shift_fn, fields.smoothing_length)
         half = half.replace(time=state.time + 0.5 * dt)
@@ -151,7 +153,8 @@ def leapfrog(evaluate_fn, shift_fn, operator=None):
         dt, hits = clip_step(dt_max, state.time, t_target)
         if operator is not None:
             state = operator(state, fields, params, 0.5 * dt)
-            rates, fields, _, nbrs = evaluate_fn(state, nbrs, params)
+            rates, fields, dt_after, nbrs = evaluate_fn(state, nbrs, params)
+            dt, hits = clip_step(jnp.minimum(dt_max, dt_after), state.time, t_target)
         half = kick(state, rates, 0.5 * dt)
         position = jax.vmap(shift_fn)(state.position, dt * half.velocity)
         predicted = kick(state, rates, dt).replace(
