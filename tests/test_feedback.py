@@ -3,6 +3,7 @@
 the Dalla Vecchia & Schaye (2012) variant heats by exactly Delta T and injects the budget
 in expectation, and one supernova in uniform gas expands like Sedov-Taylor."""
 
+import dataclasses
 import math
 
 import jax
@@ -14,12 +15,14 @@ from jaxsph.kernels import get_kernel
 from jaxsph.physics import cooling as cooling_
 from jaxsph.physics import feedback as fb
 from jaxsph.physics import star_formation as sf
+from jaxsph.physics.term import compose
 from jaxsph.space import Box
-from jaxsph.state import BIRTH_TIME, INITIAL_MASS, make_state
+from jaxsph.state import BIRTH_TIME, INITIAL_MASS, gas_view, make_state
 
 KERNEL = get_kernel("cubic", 3)
 BOX = Box(lower=(0.0,) * 3, upper=(1.0,) * 3, periodic=True)
 DELAY = fb.AGORA_DELAY_MYR * fb.MYR_S / cooling_.GALACTIC.time_cgs
+SPREAD = math.sqrt(6.5) / 2     # h_s / dx of a star at a 2D lattice centre, 18 neighbours
 
 
 def test_energy_per_mass_in_physical_units():
@@ -128,3 +131,80 @@ def test_bad_input():
     gas = make_state(np.zeros((4, 3)), np.zeros((4, 3)), 1.0, 1.0, 0.1)
     with pytest.raises(ValueError, match="needs a State with a star block"):
         fb.feedback(KERNEL, BOX).operator(gas, None, {}, 0.0)
+
+
+def _sedov_with_star(n, **overrides):
+    """The sedov scene (2D, all pairs) with ambient gas only and, at the centre, one star
+    due to explode at t = 0 with E = 1 code unit of energy (GALACTIC units: a star of
+    1.81e4 Msun releasing 199 supernovae)."""
+    from jaxsph.scenes import build
+    s = build("sedov", dim=2, n=n, neighbours="all_pairs", **overrides)
+    u0 = s.config["p0"] / ((s.config["gamma"] - 1) * s.config["rho0"])
+    gas = s.state.replace(internal_energy=jnp.full_like(s.state.internal_energy, u0))
+    state = sf.with_star_slots(gas, 1)
+    g, m_star = gas.n, s.config["energy"] / fb.energy_per_mass()
+    extra = {**state.extra, fb.DONE: jnp.zeros(state.n),
+             BIRTH_TIME: state.extra[BIRTH_TIME].at[g].set(-DELAY),
+             INITIAL_MASS: state.extra[INITIAL_MASS].at[g].set(m_star)}
+    state = state.replace(mass=state.mass.at[g].set(m_star),
+                          position=state.position.at[g].set(0.0), extra=extra)
+    term = fb.feedback(s.model.kernel, s.model.box)
+    model = dataclasses.replace(s.model, term=compose(s.model.term, term))
+    return s, model, state, u0
+
+
+def test_supernova_deposit_is_the_sedov_blast():
+    """The dump of one star in the 2D lattice equals the sedov scene's blast (E W(r, h_E) /
+    sum m W, jaxsph.scenes.sedov.blast_energy, validated against the exact solution in
+    tests/test_scene_sedov.py) with h_E = h_s = r_19 / 2 = sqrt(6.5)/2 dx (18 neighbours),
+    to round-off."""
+    from jaxsph.scenes.sedov import blast_energy
+    n = 16
+    s, model, state, u0 = _sedov_with_star(n)
+    g = s.state.n
+    exploded = jax.jit(lambda x: model.term.operator(x, None, s.params, 0.0))(state)
+    blast = blast_energy(np.asarray(s.state.position), np.asarray(s.state.mass), energy=1.0,
+                         spread_h=SPREAD / n)
+    np.testing.assert_allclose(np.asarray(exploded.internal_energy[:g]) - u0, blast,
+                               rtol=1e-12, atol=1e-12 * blast.max())
+    assert np.sum(blast > 0) == 16
+
+
+def test_supernova_run_follows_the_sedov_scene():
+    """A feedback-driven run (the star explodes in the first operator half at t = 0) follows
+    the scene's own run with that blast in its initial conditions to R = 0.1: the same steps
+    (the step after the explosion is set by the heated gas), states equal to 1e-9."""
+    from jaxsph.scenes import build
+    from jaxsph.simulate import run
+    n = 12
+    s, model, state, u0 = _sedov_with_star(n)
+    g = s.state.n
+    ref = build("sedov", dim=2, n=n, neighbours="all_pairs", spread=SPREAD)
+    t = ref.output_times[0]
+    a = run(model, state, s.params, output_times=[t], max_steps=400)
+    b = run(ref.model, ref.state, ref.params, output_times=[t])
+    assert a.steps == b.steps >= 4
+    for name in ("position", "velocity", "internal_energy"):
+        x, y = np.asarray(getattr(a.final_state, name))[:g], np.asarray(getattr(b.final_state, name))
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-9 * np.abs(y).max())
+
+
+@pytest.mark.slow
+def test_supernova_expands_like_sedov_taylor():
+    """One supernova (E = 1) in uniform 2D gas, 32^2 lattice, adiabatic (no cooling: the
+    Sedov-Taylor phase), to the exact shock radii 0.2 and 0.3 (Kamm & Timmes 2007,
+    jaxsph.exact.sedov): the measured shock radius (mid-jump, scenes.sedov.shock_radii) is
+    within 5 % at both; the total energy stays E within 1e-3."""
+    from jaxsph.scenes.sedov import measure
+    from jaxsph.simulate import run
+    s, model, state, u0 = _sedov_with_star(32, outputs=3)
+    g = s.state.n
+    res = run(model, state, s.params, output_times=s.output_times[1:])
+    for st, f in res.outputs:
+        gas = gas_view(st)
+        fg = type(f)(**{k: getattr(f, k)[:g] for k in f.__dataclass_fields__})
+        m = measure(s, gas, fg)
+        assert abs(m["shock"]["radius"] / m["exact_radius"] - 1) < 0.05, m["shock"]
+        e = float(jnp.sum(gas.mass * (gas.internal_energy - u0
+                                      + 0.5 * jnp.sum(gas.velocity**2, axis=1))))
+        assert abs(e - 1.0) < 1e-3
