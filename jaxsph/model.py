@@ -228,11 +228,7 @@ def gas_stage(model: Model, state, nbrs: NeighbourList, params):
     radius = model.radius(state)
     nbrs = model.search.update_h(state.position, radius, nbrs, state.smoothing_length)
     pairs = make_pairs(state.position, nbrs, model.displacement_fn)
-    occupied = None
-    if model.empty_slots:
-        # An empty gas row (mass 0) has no pairs: nobody sees it, it sees nobody.
-        occupied = state.mass > 0
-        pairs = pairs.replace(mask=pairs.mask & pairs.at_i(occupied) & pairs.at_j(occupied))
+    pairs, occupied = without_empty(model, state, pairs)
     overflow = jnp.asarray(False)
     in_gather = _in_gather_radius(model, state, pairs, radius)
     if nbrs.gather_capacity is not None:
@@ -250,6 +246,15 @@ def gas_stage(model: Model, state, nbrs: NeighbourList, params):
         overflow = overflow | full
     force = force.replace(wide=gather)
     return fields, force, nbrs.replace(did_overflow=nbrs.did_overflow | overflow)
+
+
+def without_empty(model: Model, state, pairs):
+    """(pairs, occupied [n] or None): with empty gas rows (mass 0; only when
+    `model.empty_slots`) masked out of the pairs, so nobody sees them and they see nobody."""
+    if not model.empty_slots:
+        return pairs, None
+    occupied = state.mass > 0
+    return pairs.replace(mask=pairs.mask & pairs.at_i(occupied) & pairs.at_j(occupied)), occupied
 
 
 def empty_fields(fields: Fields, occupied) -> Fields:

@@ -251,15 +251,18 @@ def timestep_report(model: Model, state, nbrs, params) -> dict:
       {criterion: {"dt": float, "particle": int, "limits": np.ndarray [n]}} plus
       "dt_max": the model's own minimum and "fields": the Fields used.
     """
-    from jaxsph.model import all_fields
+    from jaxsph.model import all_fields, empty_fields, without_empty
     from jaxsph.neighbours import make_pairs
 
     gas, fields, pairs = gas_view(state), None, None
     if gas.n:
         nbrs = model.search.update_h(gas.position, model.radius(gas), nbrs,
                                      gas.smoothing_length)
-        pairs = make_pairs(gas.position, nbrs, model.displacement_fn)
+        pairs, occupied = without_empty(model, gas, make_pairs(gas.position, nbrs,
+                                                               model.displacement_fn))
         fields = model.fields_fn(gas, pairs, params)
+        if occupied is not None:
+            fields = empty_fields(fields, occupied)
     if state.counts is not None:    # rows for the collisionless particles too
         fields = all_fields(state, fields)
     dt_max = compose(model.term).max_dt(state, fields, pairs, params)

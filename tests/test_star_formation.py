@@ -330,3 +330,13 @@ def test_empty_gas_row_is_absent_from_density_h_and_hydro(smoothing):
                                    ref_rates.energy_rate))))
     assert float(jnp.abs(rates.acceleration[7]).max()) == 0 and float(rates.energy_rate[7]) == 0
     assert float(fields.smoothing_length[7]) == float(state.smoothing_length[7])
+
+
+def test_run_stops_when_the_star_slots_run_out():
+    """2 slots, ~49 conversions expected by t_ff: simulate.run raises CapacityError."""
+    setup, model, _, params, t_ff = _dense_box()
+    state = sf.with_star_slots(setup.state, 2, seed=3)
+    with pytest.raises(CapacityError, match="no free star slot") as err:
+        run(model, state, params, output_times=[t_ff], steps_per_chunk=16)
+    assert err.value.count > 0 and err.value.field == STAR_OVERFLOW
+    assert int(np.sum(np.asarray(err.value.state.mass[125:]) > 0)) == 2
