@@ -6,6 +6,7 @@ from jaxsph.scenes.base import Parameter, Scene, Setup
 from jaxsph.scenes.cooling_box import SCENES as _COOLING
 from jaxsph.scenes.evrard import SCENES as _EVRARD
 from jaxsph.scenes.gresho import SCENES as _GRESHO
+from jaxsph.scenes.isolated_galaxy import SCENES as _GALAXY
 from jaxsph.scenes.kelvin_helmholtz import SCENES as _KH
 from jaxsph.scenes.nbody import SCENES as _NBODY
 from jaxsph.scenes.noh import SCENES as _NOH
@@ -14,7 +15,7 @@ from jaxsph.scenes.sedov import SCENES as _SEDOV
 from jaxsph.scenes.square import SCENES as _SQUARE
 
 SCENES: dict[str, Scene] = {**_RIEMANN, **_EVRARD, **_SEDOV, **_GRESHO, **_NOH, **_SQUARE,
-                             **_KH, **_COOLING, **_NBODY}
+                             **_KH, **_COOLING, **_NBODY, **_GALAXY}
 
 
 def get_scene(name: str) -> Scene:

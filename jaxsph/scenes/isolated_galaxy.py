@@ -1,0 +1,158 @@
+"""`isolated-galaxy`: a Hernquist dark-matter halo with an exponential gas disc, in physical
+units (GALACTIC: kpc, 1e10 Msun, km/s), with cooling, star formation and supernova feedback
+on (each a term; `physics=adiabatic` leaves only hydro + gravity). Small N, so it runs here.
+
+Defaults follow the AGORA isolated disc's gas (Kim et al. 2016: gas disc 8.59e9 Msun,
+R_d = 3.432 kpc, z_d = 0.1 R_d) in a Hernquist halo of 1e12 Msun, a = 30 kpc (the AGORA
+halo is NFW; Springel, Di Matteo & Hernquist 2005 use the Hernquist halo of the same mass).
+- Halo: `nbody.hernquist_sample` (isotropic distribution function, Hernquist 1990), scaled
+  to M_h, a; it ignores the disc's potential (the disc is 1 % of the mass).
+- Gas: Sigma(R) = M_g / (2 pi R_d^2) exp(-R / R_d) (radii by inverting the cumulative mass
+  1 - (1 + x) e^-x, x = R / R_d), rho ~ sech^2(z / z_d) (z = z_d artanh(2 X - 1)),
+  T0 = 1e4 K; circular speed v_c^2 = G (M_h(<r) + M_g(<R)) / R (the disc's mass treated as
+  spherical), no pressure support: not an exact equilibrium (SDH05 solve the vertical
+  balance and the gas pressure; not done here).
+- Star slots: `star_capacity` (default n_gas: every gas particle can form a star).
+Outputs every `dt_out` Myr up to `t_end` Myr.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.physics import cooling as cooling_
+from jaxsph.physics import feedback as feedback_
+from jaxsph.physics import star_formation as sf
+from jaxsph.scenes.base import Parameter, Scene, Setup
+from jaxsph.scenes.common import (
+    float_dtype,
+    gravity_parameters,
+    hydro_model,
+    hydro_parameters,
+    hydro_params,
+    self_gravity,
+)
+from jaxsph.scenes.nbody import hernquist_sample
+from jaxsph.space import Box
+from jaxsph.state import make_state, particles
+
+UNITS = cooling_.GALACTIC
+MYR = feedback_.MYR_S / UNITS.time_cgs        # code time of one Myr
+PHYSICS = ("galaxy", "adiabatic")
+
+PARAMETERS = (
+    Parameter("n_gas", 2000, int, "gas particles", low=64, high=10**7),
+    Parameter("n_dm", 2000, int, "dark-matter particles", low=16, high=10**7),
+    Parameter("halo_mass", 100.0, float, "Hernquist halo mass [1e10 Msun]", low=0.0,
+              low_open=True),
+    Parameter("halo_scale", 30.0, float, "Hernquist scale radius a [kpc]", low=0.0,
+              low_open=True),
+    Parameter("gas_mass", 0.859, float, "gas disc mass [1e10 Msun]", low=0.0, low_open=True),
+    Parameter("disc_scale", 3.432, float, "exponential scale length R_d [kpc]", low=0.0,
+              low_open=True),
+    Parameter("disc_height", 0.3432, float, "sech^2 scale height z_d [kpc]", low=0.0,
+              low_open=True),
+    Parameter("T0", 1e4, float, "initial gas temperature [K]", low=10.0, high=1e8),
+    Parameter("physics", "galaxy", str, "galaxy: cooling + star formation + feedback; "
+              "adiabatic: hydro + gravity only", choices=PHYSICS),
+    Parameter("star_capacity", 0, int, "star slots (0: n_gas)", low=0),
+    Parameter("efficiency", sf.AGORA_EFFICIENCY, float, "star formation efficiency per "
+              "free-fall time", low=0.0, high=1.0),
+    Parameter("seed", 0, int, "random seed of the sampling and of the star formation", low=0),
+    Parameter("t_end", 100.0, float, "last output time [Myr]", low=0.0, low_open=True),
+    Parameter("dt_out", 10.0, float, "output interval [Myr]", low=0.0, low_open=True),
+) + tuple(p for p in gravity_parameters(choices=("direct", "tree"), eps=0.1)
+          if p.name != "G") + hydro_parameters(
+    gamma=5.0 / 3.0, smoothing="variable", searches=("auto", "tree", "all_pairs"))
+
+
+def exponential_disc(n, rng, *, scale, height):
+    """[n, 3] positions of an exponential sech^2 disc (module docstring)."""
+    grid = np.linspace(0.0, 40.0, 40001)
+    cumulative = 1.0 - (1.0 + grid) * np.exp(-grid)
+    R = scale * np.interp(rng.uniform(0.0, cumulative[-1], n), cumulative, grid)
+    phi = rng.uniform(0.0, 2.0 * math.pi, n)
+    z = height * np.arctanh(rng.uniform(-1.0, 1.0, n) * (1.0 - 1e-12))
+    return np.stack([R * np.cos(phi), R * np.sin(phi), z], axis=1)
+
+
+def circular_speed(R, *, G, halo_mass, halo_scale, gas_mass, disc_scale):
+    """v_c(R) [code] of the Hernquist halo plus the disc's enclosed mass (as a sphere)."""
+    R = np.maximum(R, 1e-6 * disc_scale)
+    m_halo = halo_mass * R**2 / (R + halo_scale) ** 2
+    x = R / disc_scale
+    m_disc = gas_mass * (1.0 - (1.0 + x) * np.exp(-x))
+    return np.sqrt(G * (m_halo + m_disc) / R)
+
+
+def galaxy_setup(config: dict) -> Setup:
+    config = dict(config)
+    dtype = float_dtype(config)
+    rng = np.random.default_rng(config["seed"])
+    G = sf.gravitational_constant(UNITS)
+    config["G"] = G                         # physical units: G is not a parameter
+    n_gas, n_dm = config["n_gas"], config["n_dm"]
+    a, M_h = config["halo_scale"], config["halo_mass"]
+    x_dm, v_dm = hernquist_sample(n_dm, seed=config["seed"])
+    x_dm, v_dm = a * x_dm, math.sqrt(G * M_h / a) * v_dm
+    x_gas = exponential_disc(n_gas, rng, scale=config["disc_scale"],
+                             height=config["disc_height"])
+    R = np.hypot(x_gas[:, 0], x_gas[:, 1])
+    v_c = circular_speed(R, G=G, halo_mass=M_h, halo_scale=a, gas_mass=config["gas_mass"],
+                         disc_scale=config["disc_scale"])
+    R_safe = np.maximum(R, 1e-12)
+    v_gas = np.stack([-v_c * x_gas[:, 1] / R_safe, v_c * x_gas[:, 0] / R_safe,
+                      np.zeros(n_gas)], axis=1)
+    m_gas = config["gas_mass"] / n_gas
+    # Starting guess for h: eta (m / rho)^(1/3) with the analytic disc density.
+    sigma = config["gas_mass"] / (2 * math.pi * config["disc_scale"] ** 2) * np.exp(
+        -R / config["disc_scale"])
+    rho = sigma / (2 * config["disc_height"]) / np.cosh(x_gas[:, 2] / config["disc_height"]) ** 2
+    h = config["eta"] * (m_gas / np.maximum(rho, 1e-12)) ** (1.0 / 3.0)
+    h = np.minimum(h, 10.0 * config["disc_scale"])
+    u0 = float(cooling_.u_from_temperature(config["T0"], UNITS))
+    gas = make_state(x_gas, v_gas, m_gas, u0, h, dtype=dtype)
+    state = particles(gas=gas, dark_matter=(x_dm, v_dm, np.full(n_dm, M_h / n_dm)),
+                      dtype=dtype)
+    extent = 1.05 * float(np.max(np.abs(np.asarray(state.position))))
+    box = Box(lower=(-extent,) * 3, upper=(extent,) * 3, periodic=False)
+    search = "tree" if config["neighbours"] == "auto" else config["neighbours"]
+    extra_terms = []
+    if config["physics"] == "galaxy":
+        capacity = config["star_capacity"] or n_gas
+        state = sf.with_star_slots(state, capacity, seed=config["seed"])
+        from jaxsph.kernels import get_kernel
+        kernel = get_kernel(config["kernel"], 3)
+        extra_terms = [cooling_.cooling(units=UNITS),
+                       sf.star_formation(units=UNITS, seed=config["seed"]),
+                       feedback_.feedback(kernel, box, units=UNITS, seed=config["seed"])]
+        state = cooling_.init_radiated(state)
+    gravity_term, gravity_params, potential_energy = self_gravity(
+        config, np.asarray(state.position), np.asarray(state.mass), dtype)
+    model = hydro_model({**config, "neighbours": search}, box,
+                        extra_terms=(gravity_term, *extra_terms), initial_h=h)
+    params = hydro_params(config)
+    params["timestep"] = {**params["timestep"], **gravity_params["timestep"]}
+    params["gravity"] = {**gravity_params["gravity"], "G": jnp.asarray(G, dtype)}
+    if config["physics"] == "galaxy":
+        params["cooling"] = cooling_.cooling_params(1.0, dtype)
+        params["star_formation"] = sf.star_formation_params(config["efficiency"], dtype)
+    count = max(1, math.floor(config["t_end"] / config["dt_out"] + 1e-9))
+    times = tuple(config["dt_out"] * MYR * k for k in range(1, count + 1))
+    return Setup(name="isolated-galaxy", model=model, state=state, params=params,
+                 output_times=times, exact=None, region=None, config=config,
+                 potential_energy=potential_energy)
+
+
+ISOLATED_GALAXY = Scene(
+    name="isolated-galaxy",
+    summary=("Hernquist dark-matter halo (1e12 Msun) with an exponential gas disc (AGORA's, "
+             "8.6e9 Msun), physical units, cooling + star formation + supernova feedback"),
+    parameters=PARAMETERS,
+    builder=galaxy_setup,
+)
+
+SCENES = {"isolated-galaxy": ISOLATED_GALAXY}
