@@ -42,6 +42,9 @@ def test_setup():
     name = s.model.term.name
     for term in ("hydro", "gravity", "cooling", "star_formation", "feedback"):
         assert term in name
+    stochastic = build("isolated-galaxy", n_gas=100, n_dm=100, delta_t=10**7.5)
+    assert "feedback_key" in stochastic.model.term.extra_init
+    assert "feedback_key" not in s.model.term.extra_init
     adiabatic = build("isolated-galaxy", physics="adiabatic", n_gas=100, n_dm=100)
     assert adiabatic.model.term.operator is None and adiabatic.state.counts == (100, 100, 0)
 

@@ -61,6 +61,9 @@ PARAMETERS = (
     Parameter("star_capacity", 0, int, "star slots (0: n_gas)", low=0),
     Parameter("efficiency", sf.AGORA_EFFICIENCY, float, "star formation efficiency per "
               "free-fall time", low=0.0, high=1.0),
+    Parameter("delta_t", 0.0, float, "supernova heating: 0 thermal dump to the kernel "
+              "neighbours; > 0 Dalla Vecchia & Schaye (2012) stochastic heating by this "
+              "temperature jump [K] (their 10^7.5)", low=0.0),
     Parameter("seed", 0, int, "random seed of the sampling and of the star formation", low=0),
     Parameter("t_end", 100.0, float, "last output time [Myr]", low=0.0, low_open=True),
     Parameter("dt_out", 10.0, float, "output interval [Myr]", low=0.0, low_open=True),
@@ -128,7 +131,8 @@ def galaxy_setup(config: dict) -> Setup:
         kernel = get_kernel(config["kernel"], 3)
         extra_terms = [cooling_.cooling(units=UNITS),
                        sf.star_formation(units=UNITS, seed=config["seed"]),
-                       feedback_.feedback(kernel, box, units=UNITS, seed=config["seed"])]
+                       feedback_.feedback(kernel, box, units=UNITS, seed=config["seed"],
+                                          delta_t=config["delta_t"] or None)]
         state = cooling_.init_radiated(state)
     gravity_term, gravity_params, potential_energy = self_gravity(
         config, np.asarray(state.position), np.asarray(state.mass), dtype)
