@@ -332,6 +332,7 @@ def test_empty_gas_row_is_absent_from_density_h_and_hydro(smoothing):
     assert float(fields.smoothing_length[7]) == float(state.smoothing_length[7])
 
 
+@pytest.mark.slow
 def test_run_stops_when_the_star_slots_run_out():
     """2 slots, ~49 conversions expected by t_ff: simulate.run raises CapacityError."""
     setup, model, _, params, t_ff = _dense_box()
