@@ -207,12 +207,30 @@ def evaluate(model: Model, state, nbrs: NeighbourList, params):
     return rates, fields, dt_max, nbrs
 
 
-def gas_stage(model: Model, state, nbrs: NeighbourList, params):
+def padded_h(state, real):
+    """`state` with the padding rows' (real False) h set to the largest real h: a positive
+    value that keeps their (discarded) fields finite; the search sees them with h = 0."""
+    h = state.smoothing_length
+    fill = jnp.max(jnp.where(real, h, 0.0))
+    return state.replace(smoothing_length=jnp.where(real, h, fill))
+
+
+def gas_stage(model: Model, state, nbrs: NeighbourList, params, real=None):
     """Neighbour update, density stage and force pairs of an all-gas `state`:
-    (Fields, Pairs for the terms, NeighbourList with the overflow flag updated)."""
+    (Fields, Pairs for the terms, NeighbourList with the overflow flag updated).
+
+    `real` [n] bool (None: every row) marks the rows that hold particles; the others are
+    padding (a device's rows in a sharded run, jaxsph.distributed): they carry h = 0, so
+    the per-particle searches give them no partners, and every pair touching them is
+    masked, so they change no real particle's value.
+    """
     radius = model.radius(state)
     nbrs = model.search.update_h(state.position, radius, nbrs, state.smoothing_length)
     pairs = make_pairs(state.position, nbrs, model.displacement_fn)
+    if real is not None:
+        pairs = pairs.replace(mask=pairs.mask & pairs.at_i(real) & pairs.at_j(real),
+                              active=real)
+        state = padded_h(state, real)
     overflow = jnp.asarray(False)
     gather = pairs
     if nbrs.gather_capacity is not None:

@@ -103,7 +103,14 @@ def _finite(tree):
 
 def make_chunk(model: Model, steps_per_chunk: int, integrator: str = "rk2"):
     """jit(chunk)(state, nbrs, params, t_target, dt_min=None)
-    -> (state, nbrs, steps_taken, min_dt, info).
+    -> (state, nbrs, steps_taken, min_dt, info); see `chunk_function`."""
+    return jax.jit(chunk_function(model, steps_per_chunk, integrator))
+
+
+def chunk_function(model: Model, steps_per_chunk: int, integrator: str = "rk2", *,
+                   evaluate_fn: Callable | None = None, finite_fn: Callable | None = None):
+    """chunk(state, nbrs, params, t_target, dt_min=None)
+    -> (state, nbrs, steps_taken, min_dt, info), not jitted.
 
     Up to `steps_per_chunk` steps towards `t_target`; a step runs only while
     time < t_target, the neighbour list has not overflowed, the state is finite and no
@@ -111,10 +118,17 @@ def make_chunk(model: Model, steps_per_chunk: int, integrator: str = "rk2"):
     returned state is the last one whose limit was acceptable).
     info: {"prev_time": [] time before the last step taken, "dt_max": [] the limit of
     the last step attempted, "dt_tripped": [] bool}.
+    evaluate_fn: (state, nbrs, params) -> (Rates, Fields, dt_max, nbrs), default
+    `evaluate(model, ...)`; finite_fn: state -> [] bool, default every value finite. A
+    sharded run (jaxsph.distributed) passes per-device versions whose dt_max, overflow flag
+    and finiteness are reduced over the devices, so every device takes the same branch.
     """
-    step_fn = get_integrator(integrator)(
-        lambda s, nb, p: evaluate(model, s, nb, p), model.shift_fn,
-        operator=model.term.operator)
+    if evaluate_fn is None:
+        def evaluate_fn(s, nb, p):
+            return evaluate(model, s, nb, p)
+    finite_fn = _finite if finite_fn is None else finite_fn
+    step_fn = get_integrator(integrator)(evaluate_fn, model.shift_fn,
+                                         operator=model.term.operator)
 
     def chunk(state, nbrs, params, t_target, dt_min=None):
         big = jnp.asarray(jnp.inf, state.time.dtype)
@@ -122,7 +136,7 @@ def make_chunk(model: Model, steps_per_chunk: int, integrator: str = "rk2"):
 
         def body(carry, _):
             state, nbrs, taken, min_dt, prev_time, last_dt_max, tripped = carry
-            active = (state.time < t_target) & ~nbrs.did_overflow & _finite(state) & ~tripped
+            active = (state.time < t_target) & ~nbrs.did_overflow & finite_fn(state) & ~tripped
 
             def advance(args):
                 old, old_nbrs = args
@@ -153,7 +167,7 @@ def make_chunk(model: Model, steps_per_chunk: int, integrator: str = "rk2"):
         return state, nbrs, taken, min_dt, {"prev_time": prev_time, "dt_max": last_dt_max,
                                             "dt_tripped": tripped}
 
-    return jax.jit(chunk)
+    return chunk
 
 
 _FIELDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()

@@ -188,8 +188,11 @@ def solve_smoothing_length(kernel: Kernel, mass, smoothing_length, pairs: Pairs,
         converged = jnp.abs(h_new - h) <= tol * h
         return h_new, lo, hi, converged, it + 1
 
+    # Padding rows (pairs.active False, a sharded run's) never hold the loop.
+    idle = jnp.zeros(smoothing_length.shape, bool) if pairs.active is None else ~pairs.active
+
     def cond(carry):
-        return (carry[4] < max_iterations) & ~jnp.all(carry[3])
+        return (carry[4] < max_iterations) & ~jnp.all(carry[3] | idle)
 
     h0 = jnp.maximum(jnp.minimum(sg(smoothing_length), h_cap), h_floor)
     init = (h0, h_floor, h_cap, jnp.zeros(h0.shape, bool), jnp.asarray(0, jnp.int32))

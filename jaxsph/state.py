@@ -106,7 +106,7 @@ class Fields:
 
 
 @functools.partial(jax.tree_util.register_dataclass,
-                   data_fields=["i", "j", "mask", "dx", "r", "wide"], meta_fields=["n"])
+                   data_fields=["i", "j", "mask", "dx", "r", "wide", "active"], meta_fields=["n"])
 @dataclasses.dataclass(frozen=True)
 class Pairs:
     """Geometry of candidate pairs: a flat list of directed pairs (i <- j), sorted by i.
@@ -127,6 +127,9 @@ class Pairs:
       n: static number of particles.
       wide: the candidate pairs these were selected from (`select`), or None: a term that
         needs the wider neighbourhood (the Cullen-Dehnen signal speed) reads it there.
+      active: [n] bool, the rows that hold particles, or None (all do). A device's rows in a
+        sharded run end with padding rows (jaxsph.distributed): no pair touches them and
+        iterative per-particle solves (the variable-h Newton loop) do not wait for them.
     """
 
     i: Array
@@ -136,6 +139,7 @@ class Pairs:
     r: Array
     n: int
     wide: "Pairs | None" = None
+    active: Array | None = None
 
     def replace(self, **changes) -> "Pairs":
         return dataclasses.replace(self, **changes)
@@ -161,7 +165,7 @@ class Pairs:
         last = jnp.asarray(self.n - 1, self.i.dtype)
         sub = Pairs(i=jnp.where(real, self.i[take], last), j=jnp.where(real, self.j[take], last),
                     mask=real, dx=jnp.where(real[:, None], self.dx[take], 0.0),
-                    r=jnp.where(real, self.r[take], 0.0), n=self.n)
+                    r=jnp.where(real, self.r[take], 0.0), n=self.n, active=self.active)
         return sub, count > capacity
 
     def at_i(self, values):

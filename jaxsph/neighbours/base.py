@@ -149,6 +149,14 @@ class Search(NamedTuple):
         return self.update(position, radius, nbrs)
 
 
+def invalidate(nbrs: NeighbourList) -> NeighbourList:
+    """`nbrs` marked stale: its rows no longer hold the particles it was built for (a
+    device's halo rows changed, jaxsph.distributed), so the next `update` rebuilds it at
+    its capacities. Every search tests staleness as `~all(... <= built)`, which a NaN
+    reference position fails."""
+    return nbrs.replace(reference_position=jnp.full_like(nbrs.reference_position, jnp.nan))
+
+
 def max_displacement(displacement_fn, position, reference):
     """max_i |position_i - reference_i| under the box's displacement: []."""
     dx = jax.vmap(displacement_fn)(position, reference)

@@ -11,7 +11,8 @@ own gather range R_i fits in its window: then a j that reaches i (|x_ij| < R_j) 
 in its window, and i holds j. The (w+1)-th particle on either side lying inside R_i
 raises `did_overflow`; w is sized by the densest gather count, not by the largest h.
 A skin (fraction of each radius) lets the list be reused until some particle moved
-more than half of it.
+more than half of it. Rows with h = 0 are padding (a device's spare rows in a sharded
+run, jaxsph.distributed): they sort last and are nobody's candidate.
 """
 
 from __future__ import annotations
@@ -81,7 +82,10 @@ def sorted_1d(box: Box, *, skin: float = 0.25, capacity_multiplier: float = 1.25
         x = position[:, 0]
         n = x.shape[0]
         cutoff = jnp.broadcast_to(radius * (1.0 + skin), (n,)).astype(x.dtype)
-        order = jnp.argsort(x)
+        # Padding rows (radius 0: h = 0, a sharded run's) sort last and take no part.
+        pad = ~(cutoff > 0)
+        n_real = n - jnp.sum(pad)
+        order = jnp.argsort(jnp.where(pad, jnp.inf, x))
         rank = jnp.zeros(n, dtype=order.dtype).at[order].set(jnp.arange(n, dtype=order.dtype))
         offsets = jnp.concatenate([jnp.arange(-w, 0), jnp.arange(1, w + 1)])
         edges = jnp.array([-(w + 1), w + 1])
@@ -89,8 +93,9 @@ def sorted_1d(box: Box, *, skin: float = 0.25, capacity_multiplier: float = 1.25
         def lookup(rel):
             cand = rank[:, None] + rel[None, :]
             if box.periodic:
-                return order[cand % n], jnp.ones(cand.shape, bool)
-            valid = (cand >= 0) & (cand < n)
+                return (order[cand % jnp.maximum(n_real, 1)],
+                        jnp.broadcast_to(~pad[:, None], cand.shape))
+            valid = (cand >= 0) & (cand < n_real) & ~pad[:, None]
             return jnp.where(valid, order[jnp.clip(cand, 0, n - 1)], n), valid
 
         def distance(j, valid):
@@ -125,14 +130,17 @@ def sorted_1d(box: Box, *, skin: float = 0.25, capacity_multiplier: float = 1.25
         re-allocations stop recompiling."""
         n = position.shape[0]
         radius = np.broadcast_to(np.asarray(radii(radius, smoothing_length), np.float64), (n,))
-        need = _one_sided_counts(position[:, 0], radius * (1.0 + skin), box)
+        real = radius > 0          # h = 0 marks a padding row (see `window`)
+        need = _one_sided_counts(np.asarray(position[:, 0])[real],
+                                 radius[real] * (1.0 + skin), box)
         w = max(1, math.ceil(need * capacity_multiplier * grow) + 1)
         if previous is not None:
             w = max(w, previous.inner.w)
-        if 2 * (w + 1) >= n:
+        if 2 * (w + 1) >= int(real.sum()):
             raise ValueError(
                 f"sorted_1d needs a window of {w} particles on each side but there are only "
-                f"{n} particles; use neighbours='all_pairs' for a system this small")
+                f"{int(real.sum())} particles; use neighbours='all_pairs' for a system this "
+                "small")
         if box.periodic and radius.max() * (1.0 + skin) >= 0.5 * (box.upper[0] - box.lower[0]):
             raise ValueError("interaction radius exceeds half the periodic box; enlarge the box")
         radius = jnp.asarray(radius, position.dtype)

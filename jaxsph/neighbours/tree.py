@@ -10,7 +10,9 @@ each block its candidate blocks, and a dense distance test writes the pairs foun
 one flat list of directed pairs (capacity P = the pairs found plus head-room). Work and
 memory are O(pairs) (plus the O(N log N) sort) whatever the spread of h: a particle with
 160 partners costs 160 slots, whatever the widest row; all capacities are fixed at
-`allocate` on the host and their overflow sets `did_overflow`.
+`allocate` on the host and their overflow sets `did_overflow`. Rows with h = 0 are padding
+(a device's spare rows in a sharded run, jaxsph.distributed): they sort last and take no
+part in any pair.
 """
 
 from __future__ import annotations
@@ -115,7 +117,7 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
     bits = 10 if dim == 3 else 15
     threshold = int(leaf_cell * B)
 
-    def leaf_slots(position):
+    def leaf_slots(position, pad=None):
         """Morton sort and leaf assignment.
 
         A leaf is a run of at most B consecutive particles inside one octree (quadtree)
@@ -124,14 +126,16 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
         (leaf * B + place in leaf, in sorted order) and the number of leaves [].
         """
         n = position.shape[0]
+        pad = jnp.zeros(n, bool) if pad is None else pad
         if box.periodic:
             lower = jnp.asarray(box.lower, position.dtype)
             length = jnp.asarray(box.length, position.dtype)
         else:
-            lower = jnp.min(position, axis=0)
-            length = jnp.maximum(jnp.max(position, axis=0) - lower,
-                                 jnp.finfo(position.dtype).tiny)
-        code = morton_code(position, lower, length, bits)
+            lower = jnp.min(jnp.where(pad[:, None], jnp.inf, position), axis=0)
+            length = jnp.maximum(jnp.max(jnp.where(pad[:, None], -jnp.inf, position), axis=0)
+                                 - lower, jnp.finfo(position.dtype).tiny)
+        # Padding rows (radius 0) sort last, into leaves of their own.
+        code = jnp.where(pad, jnp.uint32(0xFFFFFFFF), morton_code(position, lower, length, bits))
         order = jnp.argsort(code).astype(jnp.int32)
         code = code[order]
         rank = jnp.arange(n, dtype=jnp.int32)
@@ -183,10 +187,11 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
         """
         n = position.shape[0]
         n_slots = (2**levels) * B
-        order, slot, n_leaves = leaf_slots(position)
+        order, slot, n_leaves = leaf_slots(position, ~(built_radius > 0))
         slot_index = jnp.full((n_slots,), n, jnp.int32).at[slot].set(order, mode="drop")
         real = slot_index < n
         safe = jnp.where(real, slot_index, 0)
+        real = real & (built_radius[safe] > 0)
         pos_s = position[safe]
         rad_s = jnp.where(real, built_radius[safe], 0.0)
         tree_levels = node_levels(pos_s, rad_s, real, levels, jnp)
@@ -373,7 +378,8 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
             raise ValueError("interaction radius exceeds half the periodic box; enlarge the box")
         mult = capacity_multiplier * grow
         built = per_particle_radius(position, radius, smoothing_length) * (1.0 + skin)
-        order, slot, n_leaves = (np.asarray(v) for v in leaf_slots_jit(position))
+        order, slot, n_leaves = (np.asarray(v) for v in leaf_slots_jit(position,
+                                                                        ~(built > 0)))
         levels = max(0, math.ceil(math.log2(max(1.0, int(n_leaves) * mult))))
         old = previous.inner if previous is not None else None
         if old is not None:
@@ -383,6 +389,7 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
         slot_index[slot] = order
         real = slot_index < n
         safe = np.where(real, slot_index, 0)
+        real = real & (np.asarray(built)[safe] > 0)
         pos_s, rad_s = np.asarray(position)[safe], np.where(real, np.asarray(built)[safe], 0.0)
         pairs, counts = measure_walk(node_levels(pos_s, rad_s, real, levels, np))
         level_capacity = [min(4**lev, max(8, math.ceil(c * mult)))
