@@ -1,5 +1,5 @@
 """Command line: `jaxsph list [-v]`, `jaxsph run SCENE [--set key=value ...] [--out DIR]
-[--restart SNAPSHOT]`, `jaxsph plot SNAPSHOT ...`, `jaxsph tune`, `jaxsph --version`.
+[--restart SNAPSHOT] [--devices N|all]`, `jaxsph plot SNAPSHOT ...`, `jaxsph tune`, `jaxsph --version`.
 
 `run` writes into its folder: snapshots (SWIFT layout, yt and swiftsimio open them),
 `initial.hdf5` (t = 0), `summary.json` (steps, wall/CPU time, compilations, memory),
@@ -93,6 +93,7 @@ def cmd_run(args) -> int:
 
     scene = get_scene(args.scene)
     overrides = _parse_sets(args.set)
+    devices = _devices(args.devices)
     # Before anything compiles: JAX decides once per process whether the cache is used.
     cache = enable_compile_cache() if args.compile_cache and not args.no_compile_cache else None
     if args.restart:
@@ -108,11 +109,34 @@ def cmd_run(args) -> int:
         plan = None
         out = args.out or os.path.join("runs", args.scene)
     restart.prepare_output_dir(out, args.overwrite, resume_from=args.restart)
+    if devices != 1:
+        # Before anything compiles: the device count, and the physics a sharded run has.
+        from jaxsph import distributed
+
+        devices = distributed.resolve_devices(devices)
+        setup = plan.setup if plan is not None else scene.builder(config)
+        distributed.check_supported(setup.model, setup.state, params=setup.params,
+                                    config=setup.config)
+        if plan is None:
+            plan = restart.fresh(setup)
     make_plan = (lambda: plan) if plan is not None else (
         lambda: restart.fresh(scene.builder(config)))
     runner.run_plan(make_plan, out, restart_from=args.restart, plot=not args.no_plot,
-                    progress=args.progress, cache=cache)
+                    progress=args.progress, cache=cache, devices=devices)
     return 0
+
+
+def _devices(value):
+    """--devices: an int >= 1 or "all"."""
+    if value == "all":
+        return value
+    try:
+        devices = int(value)
+    except (TypeError, ValueError):
+        devices = 0
+    if devices < 1:
+        raise ValueError(f"--devices expects an int >= 1 or 'all', got {value!r}")
+    return devices
 
 
 def cmd_plot(args) -> int:
@@ -191,6 +215,10 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument("--restart", metavar="SNAPSHOT",
                        help="continue the run that wrote SNAPSHOT (any snapshot_NNN.hdf5 or "
                             "initial.hdf5), bit for bit; writes into its folder unless --out")
+    p_run.add_argument("--devices", default="1", metavar="N",
+                       help="run on N devices (an int, or 'all': every local device) with "
+                            "jax.sharding / shard_map (jaxsph.distributed); default 1. On CPU "
+                            "set XLA_FLAGS=--xla_force_host_platform_device_count=N first")
     p_run.add_argument("--no-plot", action="store_true",
                        help="write no figures (snapshots, summary.json, errors.json only)")
     p_run.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,

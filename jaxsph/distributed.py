@@ -377,8 +377,8 @@ class Engine:
     `allocate`, `fields` and `chunk`, with the interface `simulate.run` uses for the
     single-device model."""
 
-    def __init__(self, model: Model, n_dev: int):
-        self.model, self.n_dev = model, n_dev
+    def __init__(self, model: Model, n_dev: int, headroom: float = HEADROOM):
+        self.model, self.n_dev, self.headroom = model, n_dev, float(headroom)
         self.mesh = Mesh(np.asarray(jax.devices()[:n_dev]), (AXIS,))
         self.sharded = NamedSharding(self.mesh, P(AXIS))
         self.replicated = NamedSharding(self.mesh, P())
@@ -419,23 +419,24 @@ class Engine:
 
         return self._jit(("local", halo, jax.tree_util.tree_structure(slab)), make)(slab, ids)
 
-    def allocate(self, state, *, grow: float = 1.0, previous: ShardedList | None = None):
+    def allocate(self, state, *, grow: float = 1.0, previous: ShardedList | None = None,
+                 halo_need: int = 0):
         """Host: decomposition, halo and local list capacities for `state` (never below
-        `previous`'s), with head-room HEADROOM x grow."""
+        `previous`'s), with head-room `headroom` x grow; `halo_need`: rows a device pair
+        needed where a chunk overflowed (the redo is sized for it)."""
         model, n_dev = self.model, self.n_dev
         owned = -(-state.n // n_dev)
         if previous is not None:
             owned = previous.owned if isinstance(previous, _Bare) else max(owned, previous.owned)
         slab, ids, over = self.decompose(state, owned)
         while over:        # a segment larger than its slab: grow, never drop
-            owned = math.ceil(owned * HEADROOM * grow) + 1
+            owned = math.ceil(owned * self.headroom * grow) + 1
             slab, ids, over = self.decompose(state, owned)
         halo = max(1, previous.halo if previous else 1)
         local, local_ids, counts = self.local_rows(slab, ids, halo)
-        need = int(np.max(np.asarray(counts)))
-        # Bare starting capacities (tests) keep a halo too small: the run's overflow path.
-        if need > halo and not isinstance(previous, _Bare):
-            halo = max(halo, math.ceil(need * HEADROOM * grow) + 1)
+        need = max(int(np.max(np.asarray(counts))), int(halo_need))
+        if need > halo:
+            halo = max(halo, math.ceil(need * self.headroom * grow))
             local, local_ids, counts = self.local_rows(slab, ids, halo)
         states = [jax.tree_util.tree_map(lambda x, d=d: np.asarray(x[d]), local)
                   for d in range(n_dev)]
@@ -524,9 +525,10 @@ def unslab(slab, ids, n):
 
 @dataclasses.dataclass
 class ShardStats:
-    """Counters of a sharded run: chunks, work per device (local pair candidates and local
-    rows at the last allocation), halo rows sent per device pair, buffer bytes per
-    evaluation."""
+    """Counters of a sharded run, at the last chunk (and per chunk in `history`): owned
+    particles, local rows (owned + halo received) and local candidate pairs per device,
+    halo rows sent per device pair [src][dst], bytes the halo all_to_all moves per rate
+    evaluation (every buffer slot, and the slots holding particles)."""
 
     devices: int
     owned: int = 0
@@ -537,6 +539,8 @@ class ShardStats:
     owned_particles: list = dataclasses.field(default_factory=list)
     bytes_per_evaluation: int = 0
     useful_bytes_per_evaluation: int = 0
+    local_rows: list = dataclasses.field(default_factory=list)
+    history: list = dataclasses.field(default_factory=list)
 
 
 def _measure(stats: ShardStats, nb: ShardedList, state):
@@ -553,6 +557,12 @@ def _measure(stats: ShardStats, nb: ShardedList, state):
     # all_to_all moves every buffer slot; the off-diagonal ones cross devices.
     stats.bytes_per_evaluation = int(n_dev * (n_dev - 1) * nb.halo * (row * item + 4))
     stats.useful_bytes_per_evaluation = int(counts.sum() * (row * item + 4))
+    stats.local_rows = (np.asarray(stats.owned_particles) + counts.sum(axis=0)).tolist()
+    stats.history.append({"time": float(state.time), "owned_particles": stats.owned_particles,
+                          "local_rows": stats.local_rows, "local_pairs": stats.local_pairs,
+                          "halo_sent": stats.halo_sent, "halo": nb.halo,
+                          "bytes_per_evaluation": stats.bytes_per_evaluation,
+                          "useful_bytes_per_evaluation": stats.useful_bytes_per_evaluation})
 
 
 def run(model: Model, state, params, *, output_times: Sequence[float], devices=1,
@@ -562,12 +572,19 @@ def run(model: Model, state, params, *, output_times: Sequence[float], devices=1
         max_reallocations: int = 20, dt_min: float | None = None,
         reallocate_at_outputs: bool = True, start_step: int = 0,
         start_output_index: int = 0, start_reallocations: int = 0,
-        initial_capacity: dict | None = None, config: dict | None = None):
+        initial_capacity: dict | None = None, headroom: float = HEADROOM,
+        config: dict | None = None):
     """`simulate.run` on `devices` devices (an int or "all"): same arguments, same
     RunResult, states and fields in particle-ID order (the single-device row order); the
-    result also has `shards` (ShardStats). `initial_capacity` {"owned", "halo"} starts the
-    capacities there (tests of the overflow path); `config` (a scene's) is checked by
-    `check_supported`.
+    result also has `shards` (ShardStats).
+
+    Args (beyond simulate.run's):
+      initial_capacity: {"owned", "halo"} rows to start from (tests of the overflow path:
+        a slab smaller than a segment is flagged by the decomposition and grown).
+      headroom: factor on the owned and halo capacities over the measured need at each
+        allocation (1.0: none, so the halo overflows inside the first chunk in which it
+        grows, and the chunk is redone).
+      config: a scene's resolved config, checked by `check_supported`.
     """
     n_dev = resolve_devices(devices)
     times = simulate.check_run_arguments(state, params, output_times, steps_per_chunk)
@@ -580,14 +597,16 @@ def run(model: Model, state, params, *, output_times: Sequence[float], devices=1
         raise ValueError(f"dt_min must be a finite number >= 0, got {dt_min!r}")
     state = model.init_extra(state, params)
     simulate.check_run_setup(model, state)
-    engine = Engine(model, n_dev)
+    if not (isinstance(headroom, (int, float)) and headroom >= 1.0):
+        raise ValueError(f"headroom must be a number >= 1, got {headroom!r}")
+    engine = Engine(model, n_dev, headroom)
     stats = ShardStats(devices=n_dev)
     steps, reallocations, outputs = int(start_step), int(start_reallocations), []
     start = None
     if initial_capacity:
         start = _Bare(owned=int(initial_capacity.get("owned", 1)),
                       halo=int(initial_capacity.get("halo", 1)))
-    nbrs = _allocate(engine, state, previous=start)
+    nbrs = engine.allocate(state, previous=start)
     fields_fn = engine.fields
     if int(start_step) == 0:
         state, nbrs, _ = simulate.converge_smoothing(engine, state, nbrs, params, fields_fn)
@@ -600,6 +619,7 @@ def run(model: Model, state, params, *, output_times: Sequence[float], devices=1
         while float(state.time) < float(target):
             slab, ids, over = engine.decompose(state, nbrs.owned)
             device = nbrs.device.replace(ids=jnp.asarray(ids).reshape(n_dev, nbrs.owned))
+            new_device = None
             if not over:
                 new_slab, new_device, taken, _, info = engine.chunk(
                     steps_per_chunk, integrator, slab, device, params, target, floor)
@@ -610,7 +630,12 @@ def run(model: Model, state, params, *, output_times: Sequence[float], devices=1
                 if retries > max_reallocations:
                     raise RuntimeError("sharded run: the halo buffers or a device's list keep "
                                        f"overflowing ({max_reallocations} times in a row)")
-                nbrs = _allocate(engine, state, previous=nbrs, grow=simulate._grow(retries))
+                # Sized for where the overflow happened (the halo counts of the failed
+                # evaluation), built at the chunk's start, where the redo begins.
+                need = 0 if new_device is None else int(
+                    np.max(np.asarray(new_device.halo_count)))
+                nbrs = engine.allocate(state, previous=nbrs, grow=simulate._grow(retries),
+                                       halo_need=need)
                 continue
             retries = 0
             stats.chunks += 1
@@ -649,10 +674,6 @@ def run(model: Model, state, params, *, output_times: Sequence[float], devices=1
                                 compile_s=sum(c.compile_s for c in engine._chunks.values()))
     result.shards = stats
     return result
-
-
-def _allocate(engine: Engine, state, previous=None, grow: float = 1.0) -> ShardedList:
-    return engine.allocate(state, grow=grow, previous=previous)
 
 
 @dataclasses.dataclass

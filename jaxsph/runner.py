@@ -35,16 +35,17 @@ def run_setup(setup, out: str, *, overwrite: bool = False, plot: bool = True,
 
 
 def run_plan(make_plan, out: str, *, restart_from: str | None = None, plot: bool = True,
-             progress: bool | None = None, cache: str | None = None) -> dict:
+             progress: bool | None = None, cache: str | None = None, devices=1) -> dict:
     """Build the plan (`make_plan()`, timed with the compilations) and run it into `out`
-    (prepared by the caller); returns the summary."""
+    (prepared by the caller) on `devices` devices (jaxsph.distributed when not 1); returns
+    the summary."""
     from jaxsph import runstats
     from jaxsph.analysis import FIELDS
 
     with runstats.CompileMonitor() as monitor:
         plan = make_plan()
         result, table, writer = _run(plan, out, restart_from=restart_from,
-                                     progress=progress)
+                                     progress=progress, devices=devices)
     setup, config = plan.setup, plan.setup.config
     steps_here = result.steps - plan.run_kwargs.get("start_step", 0)
     summary = {"scene": setup.name, "n_particles": int(setup.state.n), "steps": result.steps,
@@ -56,6 +57,11 @@ def run_plan(make_plan, out: str, *, restart_from: str | None = None, plot: bool
                "global_step_particle_updates": int(setup.state.n) * steps_here,
                "peak_rss_bytes": runstats.peak_rss_bytes(), "compile_cache": cache,
                "restart_from": restart_from, "config": config}
+    shards = getattr(result, "shards", None)
+    if shards is not None:
+        import dataclasses as _dc
+
+        summary["devices"] = _dc.asdict(shards)
     if result.timesteps is not None:
         # Individual steps: rate evaluations of single particles, and what the global
         # step at the smallest bin would have cost (timesteps.IndividualStats).
@@ -111,7 +117,7 @@ def _relative(table_row, exact_means):
             for k in exact_means}
 
 
-def _run(plan, out, *, restart_from=None, progress=None):
+def _run(plan, out, *, restart_from=None, progress=None, devices=1):
     """Write initial.hdf5 (fresh runs), run, collect L1 rows; (result, table, writer)."""
     import numpy as np
 
@@ -158,6 +164,10 @@ def _run(plan, out, *, restart_from=None, progress=None):
         from jaxsph.timesteps import run_individual
 
         run = functools.partial(run_individual, config=config)
+    if devices != 1:
+        from jaxsph import distributed
+
+        run = functools.partial(distributed.run, devices=devices, config=config)
     result = run(setup.model, plan.state, setup.params,
                  output_times=plan.output_times, on_output=on_output,
                  on_snapshot=restart.SnapshotWriter(out, setup),
