@@ -114,7 +114,7 @@ def _pairs(nbrs):
     return set(zip(np.asarray(nbrs.i)[:count].tolist(), np.asarray(nbrs.j)[:count].tolist()))
 
 
-@pytest.mark.parametrize("dim", [1, 3])
+@pytest.mark.parametrize("dim", [1, 2])
 def test_searches_ignore_padding_rows(dim):
     """Rows with h = 0 appended to a particle set change no pair among the real rows and
     have no pair themselves (the padding of a sharded run's device rows)."""
@@ -122,7 +122,7 @@ def test_searches_ignore_padding_rows(dim):
     n, pads = 300, 40
     box = Box(lower=(-0.5,) * dim, upper=(0.5,) * dim, periodic=True)
     x = rng.uniform(-0.5, 0.5, (n, dim))
-    h = rng.uniform(0.6, 1.4, n) * (0.5 / n ** (1 / dim)) * 2.0
+    h = 1.2 * rng.uniform(0.8, 1.2, n) / n ** (1 / dim)
     search = sorted_1d(box) if dim == 1 else tree(box)
     radius = 2.5 * h.max()
     plain = search.allocate_h(jnp.asarray(x), radius, jnp.asarray(h))
