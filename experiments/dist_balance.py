@@ -31,7 +31,7 @@ CASES = {
     "sod": ("sod", {"switch": "none", "resolution": "400", "t_end": "0.05"}),
     "sod-equal-spacing": ("sod", {"switch": "none", "resolution": "200",
                                   "setup": "equal-spacing", "t_end": "0.05"}),
-    "sedov3d": ("sedov", {"n": "16", "outputs": "2", "radius": "0.2"}),
+    "sedov3d": ("sedov", {"n": "16", "outputs": "1", "radius": "0.15"}),
 }
 
 

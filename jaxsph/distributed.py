@@ -40,7 +40,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from jaxsph import simulate
-from jaxsph.model import Model, gas_stage, padded_h
+from jaxsph.model import Model, _subset_counts_impl, gas_stage, padded_h
 from jaxsph.neighbours.base import NeighbourList, invalidate
 from jaxsph.neighbours.tree import morton_code
 from jaxsph.state import Fields, Rates, State
@@ -425,6 +425,9 @@ class Engine:
         `previous`'s), with head-room `headroom` x grow; `halo_need`: rows a device pair
         needed where a chunk overflowed (the redo is sized for it)."""
         model, n_dev = self.model, self.n_dev
+        if (isinstance(previous, ShardedList) and grow == 1.0 and not halo_need
+                and not self.overflows(state, previous)):
+            return previous        # the capacities still fit: no host allocation
         owned = -(-state.n // n_dev)
         if previous is not None:
             owned = previous.owned if isinstance(previous, _Bare) else max(owned, previous.owned)
@@ -457,6 +460,36 @@ class Engine:
                             halo_count=jnp.asarray(counts), halo=halo)
         return ShardedList(owned=owned, halo=halo, device=device)
 
+    def overflows(self, state, nb: ShardedList) -> bool:
+        """Host: whether `state` overflows `nb`'s capacities (decomposition, halo, each
+        device's list and pair subsets, the latter at the state's h), without physics."""
+        slab, ids, over = self.decompose(state, nb.owned)
+        if over:
+            return True
+        model, n_dev = self._proxy, self.n_dev
+        device = nb.device.replace(ids=jnp.asarray(ids).reshape(n_dev, nb.owned))
+
+        def make():
+            def body(own, dl):
+                dl = _first(dl)
+                local, local_ids, halo_over, _ = exchange(model, n_dev, dl.halo, own, dl.ids)
+                nbrs = invalidate(dl.nbrs)
+                nbrs = model.search.update_h(local.position, model.radius(local), nbrs,
+                                             local.smoothing_length)
+                gather, force = _subset_counts_impl(model, local, nbrs)
+                full = nbrs.did_overflow | halo_over
+                if nbrs.gather_capacity is not None:
+                    full = full | (gather > nbrs.gather_capacity)
+                if nbrs.force_capacity is not None:
+                    full = full | (force > nbrs.force_capacity)
+                return jax.lax.pmax(full.astype(jnp.int32), AXIS)
+
+            specs = (jax.tree_util.tree_map(_spec, slab), P(AXIS))
+            return jax.jit(self._shard(body, specs, P()))
+
+        key = ("probe", nb.owned, nb.halo, jax.tree_util.tree_structure((slab, device)))
+        return bool(self._jit(key, make)(slab, device) > 0)
+
     def _evaluate_fn(self):
         model, n_dev = self._proxy, self.n_dev
         return lambda s, dl, p: evaluate_device(model, n_dev, s, dl, p)
@@ -471,7 +504,7 @@ class Engine:
                 (slab, device))), lambda: self._fields_fn(slab, device, params))
             fields, dt_max, over = fn(slab, device, params)
             if not bool(over):
-                return _unslab_fields(fields, ids, state.n), dt_max
+                return _unslab_fields_jit(fields, ids, state.n), dt_max
             nb = self.allocate(state, previous=nb, grow=1.5)
         raise RuntimeError("sharded fields: the halo or a list keeps overflowing")
 
@@ -512,9 +545,13 @@ def _to_jax(state):
     return jax.tree_util.tree_map(jnp.asarray, state)
 
 
+_unslab_jit = jax.jit(_unslab, static_argnums=2)
+_unslab_fields_jit = jax.jit(_unslab_fields, static_argnums=2)
+
+
 def unslab(slab, ids, n):
     """Host: the global State in ID order; RuntimeError if a particle was lost or doubled."""
-    state, copies = jax.jit(_unslab, static_argnums=2)(slab, ids, n)
+    state, copies = _unslab_jit(slab, ids, n)
     copies = np.asarray(copies)
     if not np.all(copies == 1):
         lost, doubled = np.flatnonzero(copies == 0), np.flatnonzero(copies > 1)

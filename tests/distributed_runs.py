@@ -1,7 +1,8 @@
 """Helper for tests/test_distributed.py: runs a scene on 1 device (simulate.run) and on N
 (jaxsph.distributed.run) in a process started with N host devices, prints a JSON line.
 
-    python tests/distributed_runs.py SCENE DEVICES [key=value ...] [--owned C] [--halo H]
+    python tests/distributed_runs.py SCENE DEVICES... [--set key=value ...] [--owned C]
+        [--halo H] [--headroom F] [--fields-only]
 
 XLA_FLAGS=--xla_force_host_platform_device_count must be set before jax is imported, so
 this always runs in its own process.
@@ -21,6 +22,7 @@ def main(argv=None):
     parser.add_argument("--owned", type=int)
     parser.add_argument("--halo", type=int)
     parser.add_argument("--headroom", type=float, default=1.25)
+    parser.add_argument("--fields-only", action="store_true")
     parser.add_argument("--outputs", type=int, default=0, help="first k output times (0: all)")
     args = parser.parse_args(argv)
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
@@ -46,6 +48,26 @@ def main(argv=None):
         return float(np.sum(m * (np.asarray(state.internal_energy, np.float64)
                                  + 0.5 * np.sum(v * v, axis=1))))
 
+    if args.fields_only:       # one rate evaluation: fields and dt_max, no time loop
+        model, state, params = setup.model, setup.state, setup.params
+        f1, dt1 = simulate.make_fields(model)(state, model.allocate(state), params)
+        report = {"n": int(state.n), "runs": {}}
+        for n_dev in args.devices:
+            engine = distributed.Engine(model, n_dev)
+            nb = engine.allocate(state)
+            fd, dtd = engine.fields(state, nb, params)
+            report["runs"][str(n_dev)] = {
+                "density": float(np.max(np.abs(np.asarray(fd.density) - np.asarray(f1.density))
+                                        / np.asarray(f1.density))),
+                "smoothing_length": float(np.max(np.abs(
+                    np.asarray(fd.smoothing_length) - np.asarray(f1.smoothing_length))
+                    / np.asarray(f1.smoothing_length))),
+                "pressure": float(np.max(np.abs(np.asarray(fd.pressure) - np.asarray(f1.pressure))
+                                         / np.asarray(f1.pressure))),
+                "dt_max": abs(float(dtd) - float(dt1)) / float(dt1),
+                "owned": nb.owned, "halo": nb.halo}
+        print("RESULT " + json.dumps(report))
+        return
     ref = simulate.run(setup.model, setup.state, setup.params, output_times=times)
     report = {"n": int(setup.state.n), "steps_1": ref.steps, "runs": {}}
     capacity = None

@@ -32,10 +32,10 @@ ENERGY_BOUND = 1e-6
 
 
 def _runs(scene, devices, *sets, owned=None, halo=None, headroom=1.25, outputs=0,
-          timeout=900):
+          fields_only=False, timeout=900):
     cmd = [sys.executable, os.path.join(HERE, "distributed_runs.py"), scene,
            *map(str, devices), "--set", *sets, "--outputs", str(outputs),
-           "--headroom", str(headroom)]
+           "--headroom", str(headroom)] + (["--fields-only"] if fields_only else [])
     if owned:
         cmd += ["--owned", str(owned)]
     if halo:
@@ -54,6 +54,17 @@ def _check(report, bound=FIRST_OUTPUT_BOUND):
         for name, value in run["first_output_relative_difference"].items():
             assert value <= bound, (n_dev, name, value)
         assert run["last_energy_relative_difference"] <= ENERGY_BOUND, (n_dev, run)
+
+
+def test_one_sharded_evaluation_equals_the_single_device_one():
+    """Density, h, pressure and dt_max of the Sod state (fixed h, 200 particles) from one
+    rate evaluation on 4 devices (halo exchange, shard_map) vs one device, to round-off."""
+    report = _runs("sod", [4], "switch=none", "resolution=100", "setup=equal-spacing",
+                   "smoothing=fixed", fields_only=True)
+    run = report["runs"]["4"]
+    for name in ("density", "smoothing_length", "pressure", "dt_max"):
+        assert run[name] <= FIRST_OUTPUT_BOUND, (name, run)
+    assert run["owned"] == 50 and run["halo"] >= 1
 
 
 SOD = ("switch=none", "resolution=100", "setup=equal-spacing", "t_end=0.02")
@@ -75,7 +86,7 @@ def test_sod_on_four_devices_equals_one_device_with_overflowing_capacities():
 
 @pytest.mark.slow
 def test_sod_on_four_and_eight_devices_float64_and_float32():
-    _check(_runs("sod", [4, 8], "switch=none", "resolution=200", "t_end=0.03"))
+    _check(_runs("sod", [1, 4, 8], "switch=none", "resolution=200", "t_end=0.03"))
     _check(_runs("sod", [4], "switch=none", "resolution=200", "t_end=0.03", "dtype=float32"),
            bound=1e-5)
     _check(_runs("sod", [4], "switch=morris-monaghan", "resolution=200", "t_end=0.03"))
@@ -83,7 +94,7 @@ def test_sod_on_four_and_eight_devices_float64_and_float32():
 
 @pytest.mark.slow
 def test_sedov_3d_on_four_and_eight_devices():
-    _check(_runs("sedov", [4, 8], "n=8", "outputs=2", "radius=0.2"))
+    _check(_runs("sedov", [1, 4, 8], "n=8", "outputs=2", "radius=0.2"))
 
 
 def test_decomposition_is_contiguous_balanced_and_flags_overflow():
