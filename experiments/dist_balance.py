@@ -136,9 +136,9 @@ def main():
         line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")][-1]
         results += json.loads(line[len("RESULT "):])
         print(case, "done", flush=True)
-    with open(os.path.join(RESULTS, "dist_balance.json"), "w") as f:
-        json.dump(results, f, indent=1)
-    write_md(results)
+        with open(os.path.join(RESULTS, "dist_balance.json"), "w") as f:   # after each case
+            json.dump(results, f, indent=1)
+        write_md(results)
 
 
 def write_md(results):
@@ -150,16 +150,19 @@ def write_md(results):
              "rows: owned + halo received (every local row is evaluated); pairs: candidate "
              "pairs of each device's list. Bytes: the halo all_to_all per step (2 rate "
              "evaluations), every buffer slot vs the slots holding particles.", "",
-             "| case | N | devices | steps | owned max/mean | local rows max/mean | "
+             "| case | N | devices | steps | owned max/mean | local rows / owned (mean) | "
+             "local rows max/mean | "
              "pairs max/mean | halo rows recv (max) | bytes/step (buffer) | "
              "bytes/step (particles) | reallocations |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         last = r["chunks"][-1]
         worst = dict(max=lambda key: max(c[key] for c in r["chunks"]))
         lines.append(
             f"| {r['case']} | {r['n']} | {r['devices']} | {r['steps']} | "
-            f"{last['owned_max_over_mean']:.3f} | {last['local_rows_max_over_mean']:.3f} "
+            f"{last['owned_max_over_mean']:.3f} | "
+            f"{sum(last['local_rows']) / sum(last['owned_particles']):.2f} | "
+            f"{last['local_rows_max_over_mean']:.3f} "
             f"(worst {worst['max']('local_rows_max_over_mean'):.3f}) | "
             f"{last['local_pairs_max_over_mean']:.3f} "
             f"(worst {worst['max']('local_pairs_max_over_mean'):.3f}) | "
