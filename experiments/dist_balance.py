@@ -28,10 +28,10 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, "results")
 CASES = {
-    "sod": ("sod", {"switch": "none", "resolution": "400", "t_end": "0.05"}),
+    "sod": ("sod", {"switch": "none", "resolution": "400", "t_end": "0.01"}),
     "sod-equal-spacing": ("sod", {"switch": "none", "resolution": "200",
-                                  "setup": "equal-spacing", "t_end": "0.05"}),
-    "sedov3d": ("sedov", {"n": "16", "outputs": "1", "radius": "0.15"}),
+                                  "setup": "equal-spacing", "t_end": "0.01"}),
+    "sedov3d": ("sedov", {"n": "12", "outputs": "1", "radius": "0.1"}),
 }
 
 
