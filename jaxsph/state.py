@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import Any
 
 import jax
@@ -218,7 +219,7 @@ class Pairs:
         while XLA's CPU scatter costs about as much for [P, 4] as for one [P] column
         (the hydro term with its two sums fused: 2x faster; results/pair_reductions.md).
         """
-        cols = [v[:, None] if v.ndim == 1 else v.reshape(v.shape[0], -1)
+        cols = [v.reshape(v.shape[0], math.prod(v.shape[1:]))      # [P, m_k]; P may be 0
                 for v in map(jnp.asarray, values)]
         dtype = jnp.result_type(*cols)
         total = self.sum(jnp.concatenate([c.astype(dtype) for c in cols], axis=1))
