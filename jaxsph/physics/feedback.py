@@ -30,6 +30,7 @@ import jax.numpy as jnp
 from jaxsph.kernels import Kernel
 from jaxsph.physics import cooling as cooling_
 from jaxsph.physics import cooling_rates as rates_
+from jaxsph.physics import star_formation
 from jaxsph.physics.term import ALL, Term
 from jaxsph.state import BIRTH_TIME, INITIAL_MASS, zero_rates
 
@@ -129,9 +130,7 @@ def feedback(kernel: Kernel, box, *, units=cooling_.GALACTIC,
         return zero_rates(state)
 
     def operator(state, fields, params, dt):
-        if state.counts is None or state.counts[2] == 0:
-            raise ValueError("feedback needs a State with a star block: "
-                             "physics.star_formation.with_star_slots(state, capacity)")
+        star_formation.require_star_block(state, "feedback")
         g, first = state.counts[0], state.counts[0] + state.counts[1]
         n_star = state.counts[2]
         ready = due(state, jnp.asarray(delay, state.time.dtype))

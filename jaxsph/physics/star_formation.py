@@ -41,6 +41,13 @@ AGORA_DENSITY_THRESHOLD = 10.0   # n_H [cm^-3]
 KEY = "star_formation_key"        # State.extra: [n, 2] uint32, one PRNG key per particle
 
 
+def require_star_block(state, who: str):
+    """Raise unless `state` has a star block (the slots conversions fill)."""
+    if state.counts is None or state.counts[2] == 0:
+        raise ValueError(f"{who} needs a State with a star block: "
+                         "physics.star_formation.with_star_slots(state, capacity)")
+
+
 def gravitational_constant(units=cooling_.GALACTIC) -> float:
     """G in code units: G_cgs M T^2 / L^3 (GALACTIC: 43009 kpc (km/s)^2 / 1e10 Msun)."""
     return G_CGS * units.mass_cgs * units.time_cgs**2 / units.length_cgs**3
@@ -201,9 +208,7 @@ def star_formation(*, units=cooling_.GALACTIC, density_threshold: float = AGORA_
         return zero_rates(state)
 
     def operator(state, fields, params, dt):
-        if state.counts is None or state.counts[2] == 0:
-            raise ValueError("star_formation needs a State with a star block: "
-                             "physics.star_formation.with_star_slots(state, capacity)")
+        require_star_block(state, "star_formation")
         g = state.n_gas
         mass, density = state.mass[:g], fields.density[:g]
         temperature = None if table is None else cooling_.temperature(
