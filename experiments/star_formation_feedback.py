@@ -17,7 +17,6 @@ Usage: python experiments/star_formation_feedback.py [--sedov 24 32] [--quick]
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import pathlib
@@ -35,9 +34,8 @@ from jaxsph.model import all_fields
 from jaxsph.physics import cooling as cooling_
 from jaxsph.physics import feedback as fb
 from jaxsph.physics import star_formation as sf
-from jaxsph.physics.term import compose
 from jaxsph.scenes import build
-from jaxsph.scenes.sedov import measure
+from jaxsph.scenes.sedov import measure, with_supernova
 from jaxsph.simulate import run
 from jaxsph.space import Box
 from jaxsph.state import BIRTH_TIME, INITIAL_MASS, Fields, gas_view, make_state
@@ -125,17 +123,8 @@ def energy_budget(seeds):
 
 def sedov(n):
     s = build("sedov", dim=2, n=n, outputs=3, neighbours="all_pairs")
-    u0 = s.config["p0"] / ((s.config["gamma"] - 1) * s.config["rho0"])
-    gas = s.state.replace(internal_energy=jnp.full_like(s.state.internal_energy, u0))
-    state = sf.with_star_slots(gas, 1)
-    g, m_star = gas.n, s.config["energy"] / fb.energy_per_mass()
-    extra = {**state.extra, fb.DONE: jnp.zeros(state.n),
-             BIRTH_TIME: state.extra[BIRTH_TIME].at[g].set(-DELAY),
-             INITIAL_MASS: state.extra[INITIAL_MASS].at[g].set(m_star)}
-    state = state.replace(mass=state.mass.at[g].set(m_star),
-                          position=state.position.at[g].set(0.0), extra=extra)
-    model = dataclasses.replace(s.model, term=compose(
-        s.model.term, fb.feedback(s.model.kernel, s.model.box)))
+    model, state, u0 = with_supernova(s)
+    g = s.state.n
     t0 = time.perf_counter()
     res = run(model, state, s.params, output_times=s.output_times)
     wall = time.perf_counter() - t0

@@ -3,7 +3,6 @@
 the Dalla Vecchia & Schaye (2012) variant heats by exactly Delta T and injects the budget
 in expectation, and one supernova in uniform gas expands like Sedov-Taylor."""
 
-import dataclasses
 import math
 
 import jax
@@ -15,7 +14,6 @@ from jaxsph.kernels import get_kernel
 from jaxsph.physics import cooling as cooling_
 from jaxsph.physics import feedback as fb
 from jaxsph.physics import star_formation as sf
-from jaxsph.physics.term import compose
 from jaxsph.space import Box
 from jaxsph.state import BIRTH_TIME, INITIAL_MASS, gas_view, make_state
 
@@ -134,22 +132,11 @@ def test_bad_input():
 
 
 def _sedov_with_star(n, **overrides):
-    """The sedov scene (2D, all pairs) with ambient gas only and, at the centre, one star
-    due to explode at t = 0 with E = 1 code unit of energy (GALACTIC units: a star of
-    1.81e4 Msun releasing 199 supernovae)."""
+    """The sedov scene (2D, all pairs) as a one-supernova test (scenes.sedov.with_supernova)."""
     from jaxsph.scenes import build
+    from jaxsph.scenes.sedov import with_supernova
     s = build("sedov", dim=2, n=n, neighbours="all_pairs", **overrides)
-    u0 = s.config["p0"] / ((s.config["gamma"] - 1) * s.config["rho0"])
-    gas = s.state.replace(internal_energy=jnp.full_like(s.state.internal_energy, u0))
-    state = sf.with_star_slots(gas, 1)
-    g, m_star = gas.n, s.config["energy"] / fb.energy_per_mass()
-    extra = {**state.extra, fb.DONE: jnp.zeros(state.n),
-             BIRTH_TIME: state.extra[BIRTH_TIME].at[g].set(-DELAY),
-             INITIAL_MASS: state.extra[INITIAL_MASS].at[g].set(m_star)}
-    state = state.replace(mass=state.mass.at[g].set(m_star),
-                          position=state.position.at[g].set(0.0), extra=extra)
-    term = fb.feedback(s.model.kernel, s.model.box)
-    model = dataclasses.replace(s.model, term=compose(s.model.term, term))
+    model, state, u0 = with_supernova(s)
     return s, model, state, u0
 
 

@@ -244,3 +244,37 @@ SEDOV = Scene(
 )
 
 SCENES = {"sedov": SEDOV}
+
+
+def with_supernova(setup):
+    """A built sedov Setup re-made as a supernova test: ambient gas only (u from p0) and, at
+    the origin, one star in a star slot (physics.star_formation.with_star_slots) due to
+    explode at t = 0 with the scene's energy E (GALACTIC units: E = 1 is a star of
+    1.81e4 Msun releasing 199 supernovae), the feedback term added to the model.
+
+    Returns:
+      (model, state, u0): the model with feedback, the state [n_gas + 1 rows], ambient u.
+    """
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from jaxsph.physics import cooling as cooling_
+    from jaxsph.physics import feedback as fb
+    from jaxsph.physics import star_formation as sf
+    from jaxsph.physics.term import compose
+    from jaxsph.state import BIRTH_TIME, INITIAL_MASS
+
+    config = setup.config
+    u0 = config["p0"] / ((config["gamma"] - 1) * config["rho0"])
+    gas = setup.state.replace(internal_energy=jnp.full_like(setup.state.internal_energy, u0))
+    state = sf.with_star_slots(gas, 1)
+    g, m_star = gas.n, config["energy"] / fb.energy_per_mass()
+    delay = fb.AGORA_DELAY_MYR * fb.MYR_S / cooling_.GALACTIC.time_cgs
+    extra = {**state.extra, fb.DONE: jnp.zeros(state.n),
+             BIRTH_TIME: state.extra[BIRTH_TIME].at[g].set(-delay),
+             INITIAL_MASS: state.extra[INITIAL_MASS].at[g].set(m_star)}
+    state = state.replace(mass=state.mass.at[g].set(m_star),
+                          position=state.position.at[g].set(0.0), extra=extra)
+    term = fb.feedback(setup.model.kernel, setup.model.box)
+    return dataclasses.replace(setup.model, term=compose(setup.model.term, term)), state, u0
