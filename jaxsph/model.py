@@ -131,6 +131,9 @@ class Model:
                 # then recompiles the step O(log) times, not at every output.
                 cap = pair_capacity(count, SUBSET_HEADROOM * SUBSET_GROWTH * grow)
             caps.append(min(nbrs.capacity, max(cap, old or 0)))
+        # The force pairs are compacted from the gather pairs: more slots than those hold
+        # would only ever be padding.
+        caps[1] = min(caps[1], caps[0])
         return dataclasses.replace(nbrs, gather_capacity=caps[0], force_capacity=caps[1])
 
 

@@ -24,15 +24,27 @@ def pytest_configure(config):
 
 
 def _enable_compilation_cache():
-    """Opt-in (JAXSPH_COMPILATION_CACHE=DIR): share compiled steps across tests through XLA's
-    persistent cache. Off by default: with jax 0.10.2 writing the strong shock's compiled
-    step to the cache segfaulted, and reading the entry back aborted, in full-suite runs."""
+    """Share compiled programs across tests through XLA's persistent compilation cache: many
+    tests build the same scene (a new model, so a new jit, with the same program), and a
+    cache hit skips the compilation (the executable read back is the one compiled). The
+    cache lives in a fresh folder per test session (JAXSPH_COMPILATION_CACHE=DIR to keep one
+    across sessions; JAXSPH_COMPILATION_CACHE=off to compile everything). An earlier
+    suite-wide cache crashed inside XLA; those crashes were the kernel's memory-map limit,
+    which the per-module `_free_compiled_programs` above now keeps the suite below."""
     import os
+    import tempfile
 
-    cache = os.environ.get("JAXSPH_COMPILATION_CACHE")
-    if cache:
-        jax.config.update("jax_compilation_cache_dir", cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    cache = os.environ.get("JAXSPH_COMPILATION_CACHE", "")
+    if cache.lower() == "off":
+        return
+    if not cache:
+        import atexit
+        import shutil
+
+        cache = tempfile.mkdtemp(prefix="jaxsph-test-cache-")
+        atexit.register(shutil.rmtree, cache, ignore_errors=True)
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 _enable_compilation_cache()

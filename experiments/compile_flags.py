@@ -1,0 +1,78 @@
+"""Compile time against step time under XLA CPU flags (results/test_compile_flags.md).
+
+Each measurement is a fresh process (XLA reads XLA_FLAGS once, when it starts) pinned to one
+core: the bench_engine 3D lattice (default hydro physics) settles for 4 steps, then one chunk
+of `--steps` RK2 steps is compiled ahead of time and run 5 times; printed: the compile's CPU
+seconds and the fastest run's CPU microseconds per particle per step. The settings alternate
+(A, B, A, B) so that a drift of the shared machine shows as disagreement between repeats.
+
+Usage: python experiments/compile_flags.py [--flags "--xla_cpu_use_fusion_emitters=false"]
+       [--case lattice] [--n 4096] [--steps 4] [--core 1] [--repeats 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def measure(case: str, n: int, steps: int) -> None:
+    sys.path.insert(0, HERE)
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+    from bench_engine import make_case
+
+    from jaxsph.simulate import make_chunk, make_fields, run
+
+    model, state, params = make_case(case, n, "float64")
+    _, dt = make_fields(model)(state, model.allocate(state), params)
+    state = run(model, state, params, output_times=[float(state.time) + 4 * float(dt)],
+                steps_per_chunk=4).final_state
+    nbrs = model.allocate(state)
+    chunk = make_chunk(model, steps)
+    t_target = jnp.asarray(1e30, state.time.dtype)
+    t0 = time.process_time()
+    compiled = chunk.lower(state, nbrs, params, t_target).compile()
+    compile_s = time.process_time() - t0
+    out = compiled(state, nbrs, params, t_target)
+    jax.block_until_ready(out[0].position)
+    runs = []
+    for _ in range(5):
+        t0 = time.process_time()
+        out = compiled(state, nbrs, params, t_target)
+        jax.block_until_ready(out[0].position)
+        runs.append(time.process_time() - t0)
+    print(f"compile_cpu_s {compile_s:.2f} step_us {min(runs) / steps / state.n * 1e6:.2f} "
+          f"steps_taken {int(out[2])}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--flags", default="--xla_cpu_use_fusion_emitters=false")
+    ap.add_argument("--case", default="lattice")
+    ap.add_argument("--n", type=int, default=4096)
+    ap.add_argument("--steps", type=int, default=4)
+    ap.add_argument("--core", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.one:
+        measure(args.case, args.n, args.steps)
+        return
+    for _ in range(args.repeats):
+        for flags in ("", args.flags):
+            env = dict(os.environ, XLA_FLAGS=flags)
+            cmd = ["taskset", "-c", str(args.core), sys.executable, os.path.abspath(__file__),
+                   "--one", "--case", args.case, "--n", str(args.n), "--steps", str(args.steps)]
+            out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+            print(f"[{flags or 'default'}] {args.case} {args.n}: {out.stdout.strip()}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
