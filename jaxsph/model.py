@@ -105,20 +105,31 @@ class Model:
             return radius * smoothing_length / jnp.max(smoothing_length)
         return jnp.broadcast_to(radius, smoothing_length.shape)
 
-    def allocate(self, state, *, grow: float = 1.0, previous=None) -> NeighbourList:
+    def allocate(self, state, *, grow: float = 1.0, previous=None,
+                 compact: bool | None = None) -> NeighbourList:
         """Host side: a neighbour list sized for `state`, with the capacities of the two
-        subsets each evaluation compacts the candidates into (see `evaluate`). A State
-        without gas gets an empty list (no pairs, never overflowing)."""
+        subsets each evaluation compacts the candidates into (see `evaluate`; `compact`
+        as in `size_subsets`). A State without gas gets an empty list (no pairs, never
+        overflowing)."""
         state = gas_view(state)
         if state.n == 0:
             return empty_list(state)
         nbrs = self.search.allocate_h(state.position, float(self.radius(state)),
                                       state.smoothing_length, grow=grow, previous=previous)
-        return self.size_subsets(state, nbrs, grow=grow, previous=previous)
+        return self.size_subsets(state, nbrs, grow=grow, previous=previous, compact=compact)
 
-    def size_subsets(self, state, nbrs, *, grow: float = 1.0, previous=None) -> NeighbourList:
+    def size_subsets(self, state, nbrs, *, grow: float = 1.0, previous=None,
+                     compact: bool | None = None) -> NeighbourList:
         """Host: `nbrs` with gather/force capacities from the pairs it holds at `state`
-        (head-room SUBSET_HEADROOM x grow; never below `previous`'s)."""
+        (head-room SUBSET_HEADROOM x grow; never below `previous`'s).
+
+        compact: None (default) compacts lists of at least COMPACT_MIN_SLOTS candidate
+        slots and evaluates smaller ones uncompacted (capacities None: the subsets masked
+        in place, the same values); True / False force either."""
+        if compact is None:
+            compact = nbrs.capacity >= COMPACT_MIN_SLOTS
+        if not compact:
+            return dataclasses.replace(nbrs, gather_capacity=None, force_capacity=None)
         state = gas_view(state)
         count_gather, count_force = (int(c) for c in _subset_counts(self, state, nbrs))
         caps = []
@@ -131,11 +142,19 @@ class Model:
                 # then recompiles the step O(log) times, not at every output.
                 cap = pair_capacity(count, SUBSET_HEADROOM * SUBSET_GROWTH * grow)
             caps.append(min(nbrs.capacity, max(cap, old or 0)))
+        # The force pairs are compacted from the gather pairs: more slots than those hold
+        # would only ever be padding.
+        caps[1] = min(caps[1], caps[0])
         return dataclasses.replace(nbrs, gather_capacity=caps[0], force_capacity=caps[1])
 
 
 SUBSET_HEADROOM = 1.3
 SUBSET_GROWTH = 1.25
+# Below this many candidate slots (a 1D tube of ~10^3 particles) the list is evaluated
+# uncompacted: the subsets' capacities follow the pair counts, so a run whose counts drift
+# (h solved at the start, a shock forming) recompiles its step at each new capacity, and at
+# this size compiling dominates the run (experiments/results/compaction_threshold.md).
+COMPACT_MIN_SLOTS = 16384
 
 
 def _in_gather_radius(model, state, pairs, radius):

@@ -550,10 +550,11 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
     nbrs = model.allocate(state)
     if int(start_step) == 0:
         # A fresh run starts on rho h^d = m eta^d as every output does (a scene's h is a
-        # guess), with the list sized for the solved h: sized for the guess it is re-sized
-        # (and the step recompiled) at the first output. A restart starts from a written,
-        # already solved state and must not touch it (bit-for-bit).
-        state, nbrs, _ = converge_smoothing(model, state, nbrs, params, fields_fn)
+        # guess), with the list re-sized for the solved h, no capacity below the guess's
+        # (the solve then compiles once; the padding changes no value). A restart starts
+        # from a written, already solved state and must not touch it (bit-for-bit).
+        state, nbrs, _ = converge_smoothing(model, state, nbrs, params, fields_fn,
+                                            keep_capacity=True)
     retries = 0
     floor = jnp.asarray(dt_min, state.time.dtype)
     bar = None

@@ -346,7 +346,7 @@ def test_compacted_subsets_give_the_full_lists_rates_bit_for_bit(case):
         state = hydro_state(config, make_state(x, v, 1.0 / m**3, 1.0, 1.2 / m))
         params = hydro_params(config)
         assert get_kernel("cubic", 3) == model.kernel
-    nbrs = model.allocate(state)
+    nbrs = model.allocate(state, compact=True)    # Sod: below COMPACT_MIN_SLOTS
     assert nbrs.force_capacity < nbrs.gather_capacity <= nbrs.capacity
     full = dataclasses.replace(nbrs, gather_capacity=None, force_capacity=None)
     fn = jax.jit(lambda s, nb: evaluate(model, s, nb, params))

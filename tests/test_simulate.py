@@ -29,7 +29,7 @@ def test_overflow_is_reallocated_and_equals_ample_run():
     # until the run re-allocates with growing head-room.
     tiny = setup.model.search._replace(
         allocate=lambda position, radius, grow=1.0, **h: sorted_1d(
-            setup.model.box, capacity_multiplier=0.2 * grow).allocate(position, radius, **h))
+            setup.model.box, capacity_multiplier=0.4 * grow).allocate(position, radius, **h))
     model = type(setup.model)(**{**setup.model.__dict__, "search": tiny})
     small = run(model, setup.state, setup.params, output_times=setup.output_times)
     assert small.reallocations >= 1
