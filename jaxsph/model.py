@@ -150,11 +150,11 @@ class Model:
 
 SUBSET_HEADROOM = 1.3
 SUBSET_GROWTH = 1.25
-# Below this many candidate slots (a 1D tube of ~10^3 particles) the list is evaluated
-# uncompacted: the subsets' capacities follow the pair counts, so a run whose counts drift
-# (h solved at the start, a shock forming) recompiles its step at each new capacity, and at
-# this size compiling dominates the run (experiments/results/compaction_threshold.md).
-COMPACT_MIN_SLOTS = 16384
+# Below this many candidate slots (a 1D tube of < 10^3 particles) the list is evaluated
+# uncompacted: there compacting costs more per step than it saves, and the subsets'
+# capacities, which follow the pair counts (h solved at the start, a shock forming), would
+# each recompile the step (experiments/results/compaction_threshold.md).
+COMPACT_MIN_SLOTS = 8192
 
 
 def _in_gather_radius(model, state, pairs, radius):
