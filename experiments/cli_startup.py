@@ -68,7 +68,7 @@ def main(argv=None):
     lines = [f"# `jaxsph run {args.scene}`: first and second run (persistent compilation cache)",
              "", f"`python experiments/cli_startup.py` -- each run a fresh process, "
              f"`{meta['command']}`, JAXSPH_CACHE_DIR a new folder per repeat; the first run "
-             "fills it, the second reads it (both with `--compile-cache`, opt-in); the third runs without it (the default). Process wall time is "
+             "fills it, the second reads it (both with `--compile-cache`); the third runs without it (`--no-compile-cache`). Process wall time is "
              "measured from outside (interpreter start, imports, compilation, the run, "
              "snapshots); compilations, cache hits and compile seconds come from the run's "
              "summary.json (JAX monitoring events: tracing + lowering + XLA compile or cache "

@@ -4,11 +4,12 @@
 `run` writes into its folder: snapshots (SWIFT layout, yt and swiftsimio open them),
 `initial.hdf5` (t = 0), `summary.json` (steps, wall/CPU time, compilations, memory),
 `errors.json` and `SCENE.png` for the shock tubes, `energies.csv`, `energies.png` and
-`profiles.png` for Evrard. `--compile-cache` keeps compiled steps in JAX's persistent cache
+`profiles.png` for Evrard. Compiled steps are kept in JAX's persistent cache
 (`$JAXSPH_CACHE_DIR`, default ~/.cache/jaxsph/jax), so a second run of the same set-up does
-not compile again. It is off by default: with jax 0.10.2 serialising one of our compiled
-steps (the strong shock's) crashed the process (segfault in the cache write, abort in a
-later read), so it stays opt-in until that is understood.
+not compile again; `--no-compile-cache` switches it off. (It was opt-in after crashes in
+the cache's write and read during full test-suite runs; those were the kernel's memory-map
+limit in a process holding thousands of executables, fixed since: the suite now runs with
+the cache on for every test, strong shock included.)
 """
 
 from __future__ import annotations
@@ -95,7 +96,7 @@ def cmd_run(args) -> int:
     overrides = _parse_sets(args.set)
     devices = _devices(args.devices)
     # Before anything compiles: JAX decides once per process whether the cache is used.
-    cache = enable_compile_cache() if args.compile_cache and not args.no_compile_cache else None
+    cache = None if args.no_compile_cache else enable_compile_cache()
     if args.restart:
         # A missing or unreadable file is reported before anything is compiled.
         plan = restart.resume(args.restart, overrides, scene=args.scene)
@@ -225,10 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="progress bar on stderr (default: when stderr is a terminal)")
     p_run.add_argument("--compile-cache", action="store_true",
                        help="keep compiled steps in JAX's persistent compilation cache "
-                            "($JAXSPH_CACHE_DIR, default ~/.cache/jaxsph/jax); off by default: "
-                            "jax 0.10.2 crashed serialising one of our steps")
+                            "($JAXSPH_CACHE_DIR, default ~/.cache/jaxsph/jax): the default")
     p_run.add_argument("--no-compile-cache", action="store_true",
-                       help="do not use the persistent compilation cache (the default)")
+                       help="do not use the persistent compilation cache")
     p_run.set_defaults(func=cmd_run)
     p_plot = sub.add_parser("plot", help="plot snapshot files (profile, radial, projection)")
     p_plot.add_argument("snapshot", nargs="+", help="snapshot file(s) written by `jaxsph run`")
