@@ -7,9 +7,9 @@
 `profiles.png` for Evrard. Compiled steps are kept in JAX's persistent cache
 (`$JAXSPH_CACHE_DIR`, default ~/.cache/jaxsph/jax), so a second run of the same set-up does
 not compile again; `--no-compile-cache` switches it off. (It was opt-in after crashes in
-the cache's write and read during full test-suite runs; those were the kernel's memory-map
-limit in a process holding thousands of executables, fixed since: the suite now runs with
-the cache on for every test, strong shock included.)
+the cache's write and read during full test-suite runs. Those runs came before the fix that
+keeps a suite process below the kernel's memory-map limit, the likely cause; since then the
+whole suite runs with the cache on for every test, strong shock included, without a crash.)
 """
 
 from __future__ import annotations

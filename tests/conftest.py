@@ -29,8 +29,9 @@ def _enable_compilation_cache():
     cache hit skips the compilation (the executable read back is the one compiled). The
     cache lives in a fresh folder per test session (JAXSPH_COMPILATION_CACHE=DIR to keep one
     across sessions; JAXSPH_COMPILATION_CACHE=off to compile everything). An earlier
-    suite-wide cache crashed inside XLA; those crashes were the kernel's memory-map limit,
-    which the per-module `_free_compiled_programs` above now keeps the suite below."""
+    suite-wide cache crashed inside XLA, in runs before the per-module
+    `_free_compiled_programs` above kept the suite below the kernel's memory-map limit (the
+    likely cause); with it, full runs with the cache on have not crashed."""
     import os
     import tempfile
 
