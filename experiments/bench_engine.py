@@ -99,6 +99,36 @@ def make_case(case, n, dtype):
     return model, state, hydro_params(config)
 
 
+def settled(model, state, params):
+    """`state` after 4 steps of the default run (h and the list capacities settle)."""
+    from jaxsph.simulate import make_fields, run
+    _, dt = make_fields(model)(state, model.allocate(state), params)
+    return run(model, state, params, output_times=[float(state.time) + 4 * float(dt)],
+               steps_per_chunk=4).final_state
+
+
+def chunk_cost(model, state, nbrs, params, steps, repeats=5):
+    """One chunk of `steps` RK2 steps compiled ahead of time, then run `repeats` times
+    (after a warm-up): (compile CPU s, fastest run's CPU us per particle per step, output)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxsph.simulate import make_chunk
+    t_target = jnp.asarray(1e30, state.time.dtype)
+    t0 = time.process_time()
+    compiled = make_chunk(model, steps).lower(state, nbrs, params, t_target).compile()
+    compile_s = time.process_time() - t0
+    out = compiled(state, nbrs, params, t_target)
+    jax.block_until_ready(out[0].position)
+    runs = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        out = compiled(state, nbrs, params, t_target)
+        jax.block_until_ready(out[0].position)
+        runs.append(time.process_time() - t0)
+    return compile_s, min(runs) / steps / state.n * 1e6, out
+
+
 def sedov_time(radius):
     """t at which the exact 3D Sedov-Taylor shock (E = rho0 = 1, gamma 5/3) reaches `radius`."""
     return (radius / 1.15167) ** 2.5

@@ -56,37 +56,21 @@ def step_costs(case: str, n: int, steps: int) -> dict:
 
     import jax
     jax.config.update("jax_enable_x64", True)
-    import jax.numpy as jnp
     sys.path.insert(0, HERE)
-    from bench_engine import make_case
-
-    from jaxsph.simulate import make_chunk, make_fields, run
+    from bench_engine import chunk_cost, make_case, settled
 
     model, state, params = (_lattice2d(n) if case == "lattice2d"
                             else make_case(case, n, "float64"))
-    _, dt = make_fields(model)(state, model.allocate(state), params)
-    state = run(model, state, params, output_times=[float(state.time) + 4 * float(dt)],
-                steps_per_chunk=4).final_state
+    state = settled(model, state, params)
     compact = model.allocate(state, compact=True)
     row = dict(case=case, n=state.n, steps=steps, candidate_slots=compact.capacity,
                gather_capacity=compact.gather_capacity, force_capacity=compact.force_capacity)
-    t_target = jnp.asarray(1e30, state.time.dtype)
     for label, nbrs in (("compacted", compact),
                         ("uncompacted", dataclasses.replace(compact, gather_capacity=None,
                                                             force_capacity=None))):
-        chunk = make_chunk(model, steps)
-        t0 = time.process_time()
-        compiled = chunk.lower(state, nbrs, params, t_target).compile()
-        row[f"{label}_compile_cpu_s"] = time.process_time() - t0
-        out = compiled(state, nbrs, params, t_target)
-        jax.block_until_ready(out[0].position)
-        runs = []
-        for _ in range(3):
-            t0 = time.process_time()
-            out = compiled(state, nbrs, params, t_target)
-            jax.block_until_ready(out[0].position)
-            runs.append(time.process_time() - t0)
-        row[f"{label}_step_us"] = min(runs) / steps / state.n * 1e6
+        compile_s, step_us, out = chunk_cost(model, state, nbrs, params, steps, repeats=3)
+        row[f"{label}_compile_cpu_s"] = compile_s
+        row[f"{label}_step_us"] = step_us
         row[f"{label}_overflow"] = bool(out[1].did_overflow)
     return row
 

@@ -16,7 +16,6 @@ import argparse
 import os
 import subprocess
 import sys
-import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -25,31 +24,12 @@ def measure(case: str, n: int, steps: int) -> None:
     sys.path.insert(0, HERE)
     import jax
     jax.config.update("jax_enable_x64", True)
-    import jax.numpy as jnp
-    from bench_engine import make_case
-
-    from jaxsph.simulate import make_chunk, make_fields, run
+    from bench_engine import chunk_cost, make_case, settled
 
     model, state, params = make_case(case, n, "float64")
-    _, dt = make_fields(model)(state, model.allocate(state), params)
-    state = run(model, state, params, output_times=[float(state.time) + 4 * float(dt)],
-                steps_per_chunk=4).final_state
-    nbrs = model.allocate(state)
-    chunk = make_chunk(model, steps)
-    t_target = jnp.asarray(1e30, state.time.dtype)
-    t0 = time.process_time()
-    compiled = chunk.lower(state, nbrs, params, t_target).compile()
-    compile_s = time.process_time() - t0
-    out = compiled(state, nbrs, params, t_target)
-    jax.block_until_ready(out[0].position)
-    runs = []
-    for _ in range(5):
-        t0 = time.process_time()
-        out = compiled(state, nbrs, params, t_target)
-        jax.block_until_ready(out[0].position)
-        runs.append(time.process_time() - t0)
-    print(f"compile_cpu_s {compile_s:.2f} step_us {min(runs) / steps / state.n * 1e6:.2f} "
-          f"steps_taken {int(out[2])}")
+    state = settled(model, state, params)
+    compile_s, step_us, out = chunk_cost(model, state, model.allocate(state), params, steps)
+    print(f"compile_cpu_s {compile_s:.2f} step_us {step_us:.2f} steps_taken {int(out[2])}")
 
 
 def main() -> None:
