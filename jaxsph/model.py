@@ -151,7 +151,7 @@ class Model:
 SUBSET_HEADROOM = 1.3
 SUBSET_GROWTH = 1.25
 # Below this many candidate slots (a 1D tube of < 10^3 particles) the list is evaluated
-# uncompacted: there compacting costs more per step than it saves, and the subsets'
+# uncompacted: there compacting gains nothing per step (measured), and the subsets'
 # capacities, which follow the pair counts (h solved at the start, a shock forming), would
 # each recompile the step (experiments/results/compaction_threshold.md).
 COMPACT_MIN_SLOTS = 8192
