@@ -7,7 +7,7 @@ and run 3 times, once with the subsets compacted (`allocate(compact=True)`) and 
 uncompacted (capacities None, the subsets masked in place: the same values); printed: the
 candidate slots, the compile's CPU seconds and the fastest run's CPU microseconds per
 particle per step.
-Part 2: `jaxsph run sod` (resolution 400, 450 particles, t = 0.2) in-process with the
+Part 2: `jaxsph run sod --no-compile-cache` (resolution 400, 450 particles, t = 0.2) in-process with the
 threshold at its default (uncompacted) and at 0 (always compacted): compilations of the
 step and of the fields program, their seconds (JAX monitoring), the run's wall seconds, and
 L1(rho) at t = 0.2 (the same value either way).
@@ -101,7 +101,8 @@ def sod_run(threshold: int) -> dict:
         lambda event, secs, **kw: seconds.append(secs) if "backend_compile" in event else None)
     out = tempfile.mkdtemp()
     t0 = time.perf_counter()
-    cli.main(["run", "sod", "--no-plot", "--no-progress", "--out", out])
+    cli.main(["run", "sod", "--no-plot", "--no-progress", "--out", out,
+              "--no-compile-cache"])
     wall = time.perf_counter() - t0
     for message in names:
         for key in compiles:
