@@ -17,13 +17,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsph.arrays import norm2
 from jaxsph.physics.gravity import DEFAULT_TILE
 from jaxsph.physics.gravity import potential_energy as direct_potential_energy
 
 
 def kinetic_energy(state):
     """E_kin = 1/2 sum_i m_i |v_i|^2: []."""
-    return 0.5 * jnp.sum(state.mass * jnp.sum(state.velocity**2, axis=-1))
+    return 0.5 * jnp.sum(state.mass * norm2(state.velocity))
 
 
 def thermal_energy(state):

@@ -40,6 +40,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from jaxsph import simulate
+from jaxsph.arrays import norm2
 from jaxsph.model import Model, _subset_counts_impl, gas_stage, padded_h
 from jaxsph.neighbours.base import NeighbourList, invalidate
 from jaxsph.neighbours.tree import morton_code
@@ -255,7 +256,7 @@ def exchange(model: Model, n_dev: int, halo: int, own: State, ids):
     d = jax.vmap(lambda c: jax.vmap(displacement, (0, None))(pos, c))(centre)  # [n_dev, C, dim]
     excess = jnp.maximum(jnp.abs(d) - half[:, None, :], 0.0)
     near = (real[None, :] & (jnp.arange(n_dev)[:, None] != me)
-            & (jnp.sum(excess * excess, axis=-1) < reach * reach))
+            & (norm2(excess) < reach * reach))
     counts = jnp.sum(near, axis=1).astype(jnp.int32)
     overflow = jnp.any(counts > halo)
     slot = jnp.cumsum(near, axis=1) - 1

@@ -25,6 +25,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxsph.arrays import norm2
 from jaxsph.state import Pairs
 
 
@@ -160,7 +161,7 @@ def invalidate(nbrs: NeighbourList) -> NeighbourList:
 def max_displacement(displacement_fn, position, reference):
     """max_i |position_i - reference_i| under the box's displacement: []."""
     dx = jax.vmap(displacement_fn)(position, reference)
-    return jnp.sqrt(jnp.max(jnp.sum(dx * dx, axis=-1)))
+    return jnp.sqrt(jnp.max(norm2(dx)))
 
 
 def make_pairs(position, nbrs: NeighbourList, displacement_fn) -> Pairs:
@@ -179,7 +180,7 @@ def make_pairs(position, nbrs: NeighbourList, displacement_fn) -> Pairs:
     mask = (jnp.arange(i.shape[0]) < nbrs.count) & (i != j)
     dx = jax.vmap(displacement_fn)(position[i], position[j])
     dx = jnp.where(mask[:, None], dx, 0.0)
-    r2 = jnp.sum(dx * dx, axis=-1)
+    r2 = norm2(dx)
     positive = r2 > 0
     r = jnp.where(positive, jnp.sqrt(jnp.where(positive, r2, 1.0)), 0.0)
     return Pairs(i=i, j=j, mask=mask, dx=dx, r=r, n=n)

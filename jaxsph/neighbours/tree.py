@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsph.arrays import norm2
 from jaxsph.neighbours.base import NeighbourList, Search, like, max_displacement, pair_capacity
 from jaxsph.space import Box, from_box
 
@@ -210,7 +211,7 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
             d = 0.5 * (lo_a + hi_a) - 0.5 * (lo_b + hi_b)
             d = d - per * xp.round(d / per)
             gap = xp.maximum(0.0, xp.abs(d) - 0.5 * (hi_a - lo_a) - 0.5 * (hi_b - lo_b))
-        gap2 = xp.sum(gap * gap, axis=-1)
+        gap2 = norm2(gap)
         reach = xp.maximum(rmax[a], rmax[b])
         return valid[a] & valid[b] & (gap2 < reach * reach)
 
@@ -274,7 +275,7 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
         j_idx = jnp.where(ok, b, 0)[:, None] * B + slots
         dx = jax.vmap(jax.vmap(jax.vmap(displacement_fn, (None, 0)), (0, None)))(
             pos_s[i_idx], pos_s[j_idx])
-        r2 = jnp.sum(dx * dx, axis=-1)
+        r2 = norm2(dx)
         reach = jnp.maximum(rad_s[i_idx][:, :, None], rad_s[j_idx][:, None, :])
         keep = (ok[:, None, None] & real[i_idx][:, :, None] & real[j_idx][:, None, :]
                 & (r2 < reach * reach) & (i_idx[:, :, None] != j_idx[:, None, :]))

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from jaxsph.arrays import dot
 from jaxsph.kernels import Kernel
 from jaxsph.physics.common import symmetric_grad_w
 from jaxsph.physics.term import Term
@@ -30,7 +31,7 @@ def conductivity(kernel: Kernel) -> Term:
         grad_w = symmetric_grad_w(kernel, pairs, fields.smoothing_length, True)
         ok = pairs.mask & (pairs.r > 0)
         r_safe = jnp.where(ok, pairs.r, 1.0)
-        f_ij = jnp.where(ok, jnp.sum(grad_w * pairs.dx, axis=-1) / r_safe, 0.0)
+        f_ij = jnp.where(ok, dot(grad_w, pairs.dx) / r_safe, 0.0)
         rho_ij = 0.5 * (pairs.at_i(fields.density) + pairs.at_j(fields.density))
         dp = jnp.abs(pairs.at_i(fields.pressure) - pairs.at_j(fields.pressure)) / rho_ij
         positive = ok & (dp > 0)

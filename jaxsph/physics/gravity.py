@@ -25,6 +25,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxsph.arrays import norm2
 from jaxsph.physics.term import ALL, Term, limited_term
 from jaxsph.state import PARTICLE_TYPES, Rates
 
@@ -207,7 +208,7 @@ def acceleration_limits(acc, params, softening=None):
     """{ACCELERATION: [n] C_acc sqrt(eps_i / |a_i|)} from acc [n, dim] (inf where a = 0);
     C_acc = params["timestep"].get("c_acc", 0.25), eps = `softening` ([] or [n]; default
     params["gravity"]["softening"])."""
-    a2 = jnp.sum(acc * acc, axis=-1)
+    a2 = norm2(acc)
     tiny = jnp.finfo(acc.dtype).tiny
     c_acc = params["timestep"].get("c_acc", DEFAULT_C_ACC)
     eps = jnp.asarray(params["gravity"]["softening"] if softening is None else softening,

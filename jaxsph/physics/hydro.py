@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from jaxsph.arrays import dot
 from jaxsph.kernels import Kernel
 from jaxsph.physics.common import (
     courant_limits,
@@ -56,7 +57,7 @@ def hydro(kernel: Kernel, *, symmetrise: bool = False, grad_h: bool = False) -> 
         v_ij = relative_velocity(state.velocity, pairs)
         acc, du = pairs.sums(
             -(m_j * (pairs.at_i(p_rho2) + pairs.at_j(p_rho2)))[:, None] * grad_w,
-            m_j * jnp.sum(v_ij * grad_w, axis=-1))
+            m_j * dot(v_ij, grad_w))
         return Rates(acc, p_rho2 * du, {})
 
     def rates_grad_h(state, fields, pairs, params):
@@ -68,7 +69,7 @@ def hydro(kernel: Kernel, *, symmetrise: bool = False, grad_h: bool = False) -> 
         v_ij = relative_velocity(state.velocity, pairs)
         acc, du = pairs.sums(
             -m_j[:, None] * (pairs.at_i(a)[:, None] * grad_i + pairs.at_j(a)[:, None] * grad_j),
-            m_j * jnp.sum(v_ij * grad_i, axis=-1))
+            m_j * dot(v_ij, grad_i))
         return Rates(acc, a * du, {})
 
     def dt_limits(state, fields, pairs, params):
@@ -77,7 +78,7 @@ def hydro(kernel: Kernel, *, symmetrise: bool = False, grad_h: bool = False) -> 
         # gas is hit by a fast flow (Problem 3: c = 0.12 against v ~ 20).
         v_ij = relative_velocity(state.velocity, pairs)
         safe_r = jnp.where(pairs.mask & (pairs.r > 0), pairs.r, 1.0)
-        w_ij = jnp.where(pairs.mask, jnp.sum(v_ij * pairs.dx, axis=-1) / safe_r, 0.0)
+        w_ij = jnp.where(pairs.mask, dot(v_ij, pairs.dx) / safe_r, 0.0)
         near = within_support(kernel, pairs, fields.smoothing_length)
         approach = pairs.max(jnp.where(near, jnp.maximum(-w_ij, 0.0), 0.0), initial=0.0)
         return {CFL: courant_limits(params["timestep"]["cfl"], fields.smoothing_length,

@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from jaxsph.arrays import dot, norm2
 from jaxsph.kernels import Kernel
 from jaxsph.physics.common import relative_velocity, symmetric_grad_w
 from jaxsph.physics.term import Term
@@ -67,7 +68,7 @@ def velocity_gradients(kernel: Kernel, state, fields, pairs):
     v_ij = relative_velocity(state.velocity, pairs)
     m_j = pairs.at_j(state.mass)
     scale = -1.0 / (fields.omega * fields.density)
-    div_ij = m_j * jnp.sum(v_ij * grad_w, axis=-1)
+    div_ij = m_j * dot(v_ij, grad_w)
     dim = state.position.shape[1]
     if dim == 1:
         div = scale * pairs.sum(div_ij)
@@ -79,7 +80,7 @@ def velocity_gradients(kernel: Kernel, state, fields, pairs):
     else:
         div, vec = pairs.sums(div_ij, m_j[:, None] * jnp.cross(v_ij, grad_w))
         div, vec = scale * div, scale[:, None] * vec
-        sq = jnp.sum(vec**2, axis=-1)
+        sq = norm2(vec)
         positive = sq > 0
         curl = jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
     return div, curl

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from jaxsph.arrays import dot
 from jaxsph.kernels import Kernel
 from jaxsph.physics.common import (
     courant_limits,
@@ -42,7 +43,7 @@ VISCOUS = "viscous signal (C_CFL h / v_sig)"
 def _mu(state, fields, pairs, epsilon):
     """mu_ij [P] for approaching pairs (0 otherwise) and v_ij [P, dim]."""
     v_ij = relative_velocity(state.velocity, pairs)
-    vr = jnp.sum(v_ij * pairs.dx, axis=-1)
+    vr = dot(v_ij, pairs.dx)
     h = fields.smoothing_length
     h_ij = 0.5 * (pairs.at_i(h) + pairs.at_j(h))
     approaching = pairs.mask & (vr < 0)
@@ -57,7 +58,7 @@ def approach_speed(state, pairs):
     """w_ij = min(v_ij . r_ij / |r_ij|, 0): [P] (<= 0, zero on padded and receding pairs)
     and v_ij [P, dim]. Double-where keeps the gradient finite at r = 0."""
     v_ij = relative_velocity(state.velocity, pairs)
-    vr = jnp.sum(v_ij * pairs.dx, axis=-1)
+    vr = dot(v_ij, pairs.dx)
     ok = pairs.mask & (pairs.r > 0)
     w = jnp.where(ok, vr / jnp.where(ok, pairs.r, 1.0), 0.0)
     return jnp.minimum(w, 0.0), v_ij
@@ -83,7 +84,7 @@ def _pair_factor(switch, state, fields, pairs, params):
 def _viscous_rates(kernel, symmetrise, state, fields, pairs, pi_ij, v_ij):
     m_pi = jnp.where(pairs.mask, pairs.at_j(state.mass) * pi_ij, 0.0)
     grad_w = symmetric_grad_w(kernel, pairs, fields.smoothing_length, symmetrise)
-    acc, du = pairs.sums(-m_pi[:, None] * grad_w, m_pi * jnp.sum(v_ij * grad_w, axis=-1))
+    acc, du = pairs.sums(-m_pi[:, None] * grad_w, m_pi * dot(v_ij, grad_w))
     return Rates(acc, 0.5 * du, {})
 
 
