@@ -86,6 +86,10 @@ class Kernel:
     def sigma(self) -> float:
         return _KERNELS[self.name][1][self.dim][1]
 
+    def f(self, q):
+        """The dimensionless profile: W(r, h) = sigma / h^dim f(r / h)."""
+        return self._f(q)
+
     def _f_and_df(self, q):
         return jax.jvp(self._f, (q,), (jnp.ones_like(q),))
 

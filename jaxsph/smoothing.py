@@ -96,25 +96,49 @@ def _check_config(kernel: Kernel, eta, tolerance, max_iterations, radius_factor)
         raise ValueError(f"radius factor must be a number >= 1, got {radius_factor!r}")
 
 
-def _w_derivatives(w_fn, h, order: int):
-    """(w, dw/dh, ..., d^order w/dh^order) of an elementwise w_fn at h, by nested jvps
-    with tangents of ones (each value depends on its own h alone)."""
+def _derivatives(fn, x, order: int):
+    """(fn, fn', ..., fn^(order)) of an elementwise fn at x, by nested jvps with tangents
+    of ones (each value depends on its own x alone)."""
     if order == 0:
-        return (w_fn(h),)
-    primal, tangent = jax.jvp(lambda h_: _w_derivatives(w_fn, h_, order - 1), (h,),
-                              (jnp.ones_like(h),))
+        return (fn(x),)
+    primal, tangent = jax.jvp(lambda x_: _derivatives(fn, x_, order - 1), (x,),
+                              (jnp.ones_like(x),))
     return primal + (tangent[-1],)
 
 
 def _density_and_derivatives(kernel: Kernel, mass, h, pairs: Pairs, order: int = 2):
-    """(rho, d rho/dh, ..., d^order rho/dh^order), each [n] (rho_i depends on h_i alone):
-    the density sum (`density.density_sum`) and its h-derivatives, the pair terms of all
-    of them reduced in one `Pairs.sums` (one scatter instead of order + 1)."""
-    own = _w_derivatives(lambda h_: mass * kernel.w(0.0, h_), h, order)
+    """(rho, d rho/dh, ..., d^order rho/dh^order), each [n] (rho_i depends on h_i alone).
+
+    With W = sigma h^-d f(q), q = r/h, and S_k,i = sum_j m_j q_ij^k f^(k)(q_ij) (self
+    included, q = 0):
+        rho      = sigma h^-d S_0
+        drho/dh  = -sigma h^-(d+1) (d S_0 + S_1)
+        d2rho/dh2 = sigma h^-(d+2) (d (d+1) S_0 + 2 (d+1) S_1 + S_2),
+    so the pairs carry only the dimensionless profile and its q-derivatives (one
+    `Pairs.sums`), and the powers of h are taken once per particle: the same values as
+    differentiating sum_j m_j W(r_ij, h_i) (`density.density_sum`) to round-off.
+    """
+    if order > 2:
+        raise ValueError(f"density derivatives are written up to order 2, got {order}")
+    d = kernel.dim
+    inv_h = 1.0 / h
+    q = pairs.r * pairs.at_i(inv_h)
     m_j = pairs.at_j(mass)
-    per_pair = _w_derivatives(lambda h_: kernel.w(pairs.r, h_), pairs.at_i(h), order)
-    summed = pairs.sums(*(m_j * w for w in per_pair))
-    return tuple(a + b for a, b in zip(own, summed))
+    f = _derivatives(kernel.f, q, order)                   # f, f', f'' at q
+    columns = [m_j * f[0]]                                 # m_j q^k f^(k)(q)
+    if order >= 1:
+        columns.append(m_j * q * f[1])
+    if order >= 2:
+        columns.append(m_j * q * q * f[2])
+    sums = pairs.sums(*columns)
+    s0 = mass * kernel.f(jnp.zeros((), q.dtype)) + sums[0]
+    scale = kernel.sigma * inv_h**d
+    out = [scale * s0]
+    if order >= 1:
+        out.append(-scale * inv_h * (d * s0 + sums[1]))
+    if order >= 2:
+        out.append(scale * inv_h**2 * (d * (d + 1) * s0 + 2 * (d + 1) * sums[1] + sums[2]))
+    return tuple(out)
 
 
 def solve_smoothing_length(kernel: Kernel, mass, smoothing_length, pairs: Pairs, *,
