@@ -551,3 +551,37 @@ def test_float32_solve():
     assert sol.smoothing_length.dtype == jnp.float32 and sol.density.dtype == jnp.float32
     assert bool(np.all(np.asarray(sol.converged)))
     assert np.max(np.abs(np.asarray(sol.residual))) < 1e-5
+
+
+@pytest.mark.parametrize("name, dim", [("cubic", 1), ("cubic", 2), ("cubic", 3), ("quintic", 3),
+                                       ("wendland_c2", 3), ("wendland_c4", 2)])
+def test_density_h_derivatives_equal_autodiff_of_the_sum(name, dim):
+    """The density pass sums the kernel profile's q-derivatives and scales per particle
+    (smoothing._density_and_derivatives); its rho, d rho/dh and d^2 rho/dh^2 must equal the
+    direct sum rho_i(h_i) = sum_j m_j W(r_ij, h_i) (density.density_sum) and its first and
+    second derivatives in h_i by forward-mode autodiff, to round-off."""
+    from jaxsph.density import density_sum
+    from jaxsph.smoothing import _density_and_derivatives
+
+    kernel = get_kernel(name, dim)
+    rng = np.random.default_rng(dim)
+    n = {1: 24, 2: 60, 3: 90}[dim]
+    x = jnp.asarray(rng.uniform(0.0, 1.0, (n, dim)))
+    m = jnp.asarray(rng.uniform(0.5, 1.5, n) / n)
+    h = jnp.asarray(rng.uniform(0.6, 1.4, n) * 0.6 * n ** (-1.0 / dim))
+    pairs = make_pairs(x, all_pairs().allocate(x), free()[0])
+    got = _density_and_derivatives(kernel, m, h, pairs, order=2)
+
+    def rho(h_):
+        return density_sum(kernel, m, h_, pairs)
+
+    ones = jnp.ones_like(h)
+    drho = jax.jvp(rho, (h,), (ones,))[1]                      # rho_i depends on h_i alone
+    d2rho = jax.jvp(lambda h_: jax.jvp(rho, (h_,), (ones,))[1], (h,), (ones,))[1]
+    for value, want in zip(got, (rho(h), drho, d2rho)):
+        np.testing.assert_allclose(value, want, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(want))))
+    for order in (0, 1):
+        lower = _density_and_derivatives(kernel, m, h, pairs, order=order)
+        assert len(lower) == order + 1
+        for a, b in zip(lower, got):
+            np.testing.assert_array_equal(a, b)
