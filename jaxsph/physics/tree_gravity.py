@@ -42,7 +42,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph.arrays import dot, norm2
 from jaxsph.neighbours.tree import morton_code
 from jaxsph.physics import gravity as direct
 from jaxsph.physics.term import ALL, limited_term
@@ -189,8 +188,8 @@ def _moments(pos_s, m_s, real, source_levels, source_leaf, eps_s=None):
         d1, d2 = z1 - com, z2 - com
         second = (s1 + s2 + m1[:, None, None] * d1[:, :, None] * d1[:, None, :]
                   + m2[:, None, None] * d2[:, :, None] * d2[:, None, :])
-        e1 = jnp.sqrt(norm2(jax.lax.stop_gradient(d1))) + r1
-        e2 = jnp.sqrt(norm2(jax.lax.stop_gradient(d2))) + r2
+        e1 = jnp.sqrt(jnp.sum(jax.lax.stop_gradient(d1) ** 2, -1)) + r1
+        e2 = jnp.sqrt(jnp.sum(jax.lax.stop_gradient(d2) ** 2, -1)) + r2
         rmax = jnp.maximum(jnp.where(v1, e1, 0.0), jnp.where(v2, e2, 0.0))
         new = {"mass": mass, "com": com, "second": second, "rmax": rmax, "valid": v1 | v2}
         if "eps_max" in tree:
@@ -518,12 +517,12 @@ def _far_field(pos_s, tree, far_t, far_g, n_far, B, chunk, eps, with_phi, eps_s=
             tr = jnp.trace(sec, axis1=-2, axis2=-1)[:, None]               # [c, 1]
             idx = t[:, None] * B + slots                                   # [c, B]
             r = pos_s[idx] - tree["com"][gs][:, None, :]                  # [c, B, dim]
-            r2 = norm2(r)
+            r2 = jnp.sum(r * r, -1)
             positive = ok[:, None] & (r2 > 0)
             e = eps if eps_s is None else jnp.maximum(eps_s[idx], tree["eps_max"][gs][:, None])
             d1, d2, d3 = _radial_derivatives(jnp.where(positive, r2, 0.0), e)
             sr = jnp.einsum("cij,cbj->cbi", sec, r)
-            rsr = dot(r, sr)
+            rsr = jnp.sum(r * sr, -1)
             coef = m * d1 + 0.5 * d3 * rsr + 0.5 * d2 * tr
             a = -coef[..., None] * r - d2[..., None] * sr
             acc = acc.at[idx].add(jnp.where(positive[..., None], a, 0.0))
@@ -560,11 +559,8 @@ def _near_field(pos_s, m_s, near_t, near_s, n_near, B, b, chunk, eps, with_phi, 
             ok = s >= 0
             i_idx = t[:, None] * B + slots                                # [c, B]
             j_idx = jnp.where(ok, s, 0)[:, None] * b + slots[:b]            # [c, b]
-            x_i, x_j = pos_s[i_idx], pos_s[j_idx]                           # [c, B|b, dim]
-            # Components as separate [c, B, b] arrays: the sums over j then run along the
-            # minor axis (a [c, B, b, dim] layout summed over b is ~5x slower on XLA:CPU).
-            dx = [x_i[:, :, None, k] - x_j[:, None, :, k] for k in range(dim)]
-            r2 = sum(c * c for c in dx)
+            dx = pos_s[i_idx][:, :, None, :] - pos_s[j_idx][:, None, :, :]   # [c, B, b, dim]
+            r2 = jnp.sum(dx * dx, -1)
             positive = r2 > 0
             inv_r = jnp.where(positive, jax.lax.rsqrt(jnp.where(positive, r2, 1.0)), 0.0)
             e = eps if eps_s is None else jnp.maximum(eps_s[i_idx][:, :, None],
@@ -572,7 +568,7 @@ def _near_field(pos_s, m_s, near_t, near_s, n_near, B, b, chunk, eps, with_phi, 
             u = r2 * inv_r / e
             m_j = jnp.where(ok[:, None], m_s[j_idx], 0.0)[:, None, :]      # [c, 1, b]
             mg = m_j * direct.softened_g(u, e, inv_r * inv_r * inv_r)
-            acc = acc.at[i_idx].add(-jnp.stack([jnp.sum(mg * c, axis=2) for c in dx], -1))
+            acc = acc.at[i_idx].add(-jnp.sum(mg[..., None] * dx, axis=2))
             if with_phi:
                 m_f = m_j * direct.softened_f(u)
                 m_f = jnp.where(i_idx[:, :, None] == j_idx[:, None, :], 0.0, m_f)
@@ -632,7 +628,7 @@ def tree_field(position, mass, G, softening, plan: TreePlan, *, potential: bool 
         if acceleration is None:
             acceleration, _, estimate_overflow = tree_field(
                 position, mass, G, softening, plan.estimate, potential=False)
-        a_mag = jnp.sqrt(norm2(jax.lax.stop_gradient(acceleration))) / G
+        a_mag = jnp.linalg.norm(jax.lax.stop_gradient(acceleration), axis=-1) / G
         a_s = jnp.concatenate([a_mag[order], jnp.full((pos_s.shape[0] - n,), jnp.inf, dtype)])
         relative = (plan.alpha, _leaf_min(jax.lax.stop_gradient(a_s), real, B, jnp),
                     2 if plan.criterion == "relative" else 3)
