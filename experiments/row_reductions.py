@@ -10,7 +10,11 @@ change made of the default 3D step.
    us per particle per step.
 
 Writes experiments/results/row_reductions.{json,md}.
+3. With --flag-check: the current code's lattice chunk with XLA:CPU's YNNPACK fusions on
+   and off (XLA_FLAGS=--xla_cpu_experimental_ynn_fusion_type=), alternating.
+
 Usage: python experiments/row_reductions.py [--old DIR --new DIR] [--core 1] [--repeats 3]
+       python experiments/row_reductions.py --flag-check [--core 1]   (keeps the rest)
 """
 
 from __future__ import annotations
@@ -70,6 +74,37 @@ def step(old, new, core, repeats):
     return rows
 
 
+CHUNK = """
+import sys
+sys.path.insert(0, {here!r})
+import jax
+jax.config.update("jax_enable_x64", True)
+from bench_engine import make_case, settled, chunk_cost
+model, state, params = make_case("lattice", 4096, "float64")
+state = settled(model, state, params)
+print("US", chunk_cost(model, state, model.allocate(state), params, 8)[1])
+"""
+
+
+def flag_check(core, repeats):
+    """The current code's lattice chunk (bench_engine.chunk_cost) with XLA:CPU's YNNPACK
+    fusions on (default) and off, fresh processes on one core, alternating."""
+    import subprocess
+    runs = {"default_us": [], "ynn_fusions_off_us": []}
+    for _ in range(repeats):
+        for key, flags in (("default_us", ""),
+                           ("ynn_fusions_off_us", "--xla_cpu_experimental_ynn_fusion_type=")):
+            env = dict(os.environ, XLA_FLAGS=flags)
+            proc = subprocess.run(["taskset", "-c", str(core), sys.executable, "-c",
+                                   CHUNK.format(here=HERE)], env=env, capture_output=True,
+                                  text=True)
+            us = [float(x.split()[1]) for x in proc.stdout.splitlines() if x.startswith("US")]
+            runs[key].append(us[0] if us else float("nan"))
+            print(key, runs[key][-1], flush=True)
+    return dict(what="lattice 4096, one compiled 8-step chunk (bench_engine.chunk_cost: CPU, "
+                "fastest of 5), fresh processes on one core, alternating", **runs)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--old")
@@ -78,11 +113,17 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--note", default="", help="machine state, written into the table's header")
     ap.add_argument("--render", action="store_true", help="rewrite the .md from the .json")
+    ap.add_argument("--flag-check", action="store_true",
+                    help="only (re)measure the step with the YNNPACK fusions on and off")
     args = ap.parse_args()
     path = os.path.join(RESULTS, "row_reductions.json")
-    if args.render:
+    if args.render or args.flag_check:
         with open(path) as f:
             out = json.load(f)
+        if args.flag_check:
+            out["flag_check"] = flag_check(args.core, 2)
+            with open(path, "w") as f:
+                json.dump(out, f, indent=1)
     else:
         out = dict(micro=micro(), note=args.note,
                    step=step(args.old, args.new, args.core, args.repeats)
@@ -116,6 +157,15 @@ def write_md(out):
                 new = ", ".join(f"{runs['new'][k]:.1f}" for k in reps)
                 ratio = ", ".join(f"{runs['new'][k] / runs['old'][k]:.2f}" for k in reps)
                 lines.append(f"| {case} | {n} | {old} | {new} | {ratio} |")
+    flag = out.get("flag_check")
+    if flag:
+        lines += ["", "With the written-out dots in place, turning XLA:CPU's YNNPACK fusions off "
+                  "for the whole process (`XLA_FLAGS=--xla_cpu_experimental_ynn_fusion_type=`) "
+                  "changed the step: " + flag["what"] + ": default "
+                  + ", ".join(f"{x:.1f}" for x in flag["default_us"]) + " us per particle per "
+                  "step, fusions off " + ", ".join(f"{x:.1f}" for x in flag["ynn_fusions_off_us"])
+                  + ". jaxsph does not set the flag: XLA aborts on a flag it does not know, "
+                  "and a later jaxlib may drop this one."]
     with open(os.path.join(RESULTS, "row_reductions.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
 

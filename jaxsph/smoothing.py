@@ -125,12 +125,7 @@ def _density_and_derivatives(kernel: Kernel, mass, h, pairs: Pairs, order: int =
     q = pairs.r * pairs.at_i(inv_h)
     m_j = pairs.at_j(mass)
     f = _derivatives(kernel.f, q, order)                   # f, f', f'' at q
-    columns = [m_j * f[0]]                                 # m_j q^k f^(k)(q)
-    if order >= 1:
-        columns.append(m_j * q * f[1])
-    if order >= 2:
-        columns.append(m_j * q * q * f[2])
-    sums = pairs.sums(*columns)
+    sums = pairs.sums(*(m_j * q**k * f[k] for k in range(order + 1)))   # S_k, pair part
     s0 = mass * kernel.f(jnp.zeros((), q.dtype)) + sums[0]
     scale = kernel.sigma * inv_h**d
     out = [scale * s0]
