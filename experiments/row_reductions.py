@@ -161,7 +161,7 @@ def write_md(out):
     if flag:
         lines += ["", "With the written-out dots in place, turning XLA:CPU's YNNPACK fusions off "
                   "for the whole process (`XLA_FLAGS=--xla_cpu_experimental_ynn_fusion_type=`) "
-                  "changed the step: " + flag["what"] + ": default "
+                  "gave no consistent change in the step: " + flag["what"] + ": default "
                   + ", ".join(f"{x:.1f}" for x in flag["default_us"]) + " us per particle per "
                   "step, fusions off " + ", ".join(f"{x:.1f}" for x in flag["ynn_fusions_off_us"])
                   + ". jaxsph does not set the flag: XLA aborts on a flag it does not know, "
