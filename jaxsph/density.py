@@ -3,10 +3,13 @@
 `fixed_density(kernel)` returns `fields_fn(state, pairs, params) -> Fields` (SPEC
 "SPH discretisation"); pressure and sound speed follow from the ideal-gas EOS with
 params["eos"]["gamma"]. Omega = 1 (no grad-h terms).
+`density_and_h_derivatives` is the density sum with its first two h-derivatives, the
+pair pass of the variable-h solve (jaxsph.smoothing) and of `density_sum`.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from jaxsph import eos
@@ -16,8 +19,48 @@ from jaxsph.state import Fields, Pairs, State
 
 def density_sum(kernel: Kernel, mass, smoothing_length, pairs: Pairs):
     """rho_i = m_i W(0, h_i) + sum_j m_j W(r_ij, h_i).  Shapes: [n] -> [n]."""
-    w_ij = kernel.w(pairs.r, pairs.at_i(smoothing_length))
-    return mass * kernel.w(0.0, smoothing_length) + pairs.sum(pairs.at_j(mass) * w_ij)
+    return density_and_h_derivatives(kernel, mass, smoothing_length, pairs, order=0)[0]
+
+
+def _derivatives(fn, x, order: int):
+    """(fn, fn', ..., fn^(order)) of an elementwise fn at x, by nested jvps with tangents
+    of ones (each value depends on its own x alone)."""
+    if order == 0:
+        return (fn(x),)
+    primal, tangent = jax.jvp(lambda x_: _derivatives(fn, x_, order - 1), (x,),
+                              (jnp.ones_like(x),))
+    return primal + (tangent[-1],)
+
+
+def density_and_h_derivatives(kernel: Kernel, mass, h, pairs: Pairs, order: int = 2):
+    """(rho, d rho/dh, ..., d^order rho/dh^order), each [n] (rho_i depends on h_i alone).
+
+    With W = sigma h^-d f(q), q = r/h, and S_k,i = sum_j m_j q_ij^k f^(k)(q_ij) (self
+    included, q = 0):
+        rho      = sigma h^-d S_0
+        drho/dh  = -sigma h^-(d+1) (d S_0 + S_1)
+        d2rho/dh2 = sigma h^-(d+2) (d (d+1) S_0 + 2 (d+1) S_1 + S_2),
+    so the pairs carry only the dimensionless profile and its q-derivatives (one
+    `Pairs.sums`), and the powers of h are taken once per particle: the same values as
+    differentiating sum_j m_j W(r_ij, h_i) to round-off. Order 0 is `density_sum`;
+    the variable-h solve (jaxsph.smoothing) takes orders 1 and 2.
+    """
+    if order > 2:
+        raise ValueError(f"density derivatives are written up to order 2, got {order}")
+    d = kernel.dim
+    inv_h = 1.0 / h
+    q = pairs.r * pairs.at_i(inv_h)
+    m_j = pairs.at_j(mass)
+    f = _derivatives(kernel.f, q, order)                   # f, f', f'' at q
+    sums = pairs.sums(*(m_j * q**k * f[k] for k in range(order + 1)))   # S_k, pair part
+    s0 = mass * kernel.f(jnp.zeros((), q.dtype)) + sums[0]
+    scale = kernel.sigma * inv_h**d
+    out = [scale * s0]
+    if order >= 1:
+        out.append(-scale * inv_h * (d * s0 + sums[1]))
+    if order >= 2:
+        out.append(scale * inv_h**2 * (d * (d + 1) * s0 + 2 * (d + 1) * sums[1] + sums[2]))
+    return tuple(out)
 
 
 def fields_from_density(state: State, density, params, omega=None) -> Fields:

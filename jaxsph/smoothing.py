@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from jax import lax
 from jax.ad_checkpoint import checkpoint_name
 
-from jaxsph.density import fields_from_density
+from jaxsph.density import density_and_h_derivatives, fields_from_density
 from jaxsph.kernels import Kernel
 from jaxsph.state import Fields, Pairs, State
 
@@ -96,46 +96,6 @@ def _check_config(kernel: Kernel, eta, tolerance, max_iterations, radius_factor)
         raise ValueError(f"radius factor must be a number >= 1, got {radius_factor!r}")
 
 
-def _derivatives(fn, x, order: int):
-    """(fn, fn', ..., fn^(order)) of an elementwise fn at x, by nested jvps with tangents
-    of ones (each value depends on its own x alone)."""
-    if order == 0:
-        return (fn(x),)
-    primal, tangent = jax.jvp(lambda x_: _derivatives(fn, x_, order - 1), (x,),
-                              (jnp.ones_like(x),))
-    return primal + (tangent[-1],)
-
-
-def _density_and_derivatives(kernel: Kernel, mass, h, pairs: Pairs, order: int = 2):
-    """(rho, d rho/dh, ..., d^order rho/dh^order), each [n] (rho_i depends on h_i alone).
-
-    With W = sigma h^-d f(q), q = r/h, and S_k,i = sum_j m_j q_ij^k f^(k)(q_ij) (self
-    included, q = 0):
-        rho      = sigma h^-d S_0
-        drho/dh  = -sigma h^-(d+1) (d S_0 + S_1)
-        d2rho/dh2 = sigma h^-(d+2) (d (d+1) S_0 + 2 (d+1) S_1 + S_2),
-    so the pairs carry only the dimensionless profile and its q-derivatives (one
-    `Pairs.sums`), and the powers of h are taken once per particle: the same values as
-    differentiating sum_j m_j W(r_ij, h_i) (`density.density_sum`) to round-off.
-    """
-    if order > 2:
-        raise ValueError(f"density derivatives are written up to order 2, got {order}")
-    d = kernel.dim
-    inv_h = 1.0 / h
-    q = pairs.r * pairs.at_i(inv_h)
-    m_j = pairs.at_j(mass)
-    f = _derivatives(kernel.f, q, order)                   # f, f', f'' at q
-    sums = pairs.sums(*(m_j * q**k * f[k] for k in range(order + 1)))   # S_k, pair part
-    s0 = mass * kernel.f(jnp.zeros((), q.dtype)) + sums[0]
-    scale = kernel.sigma * inv_h**d
-    out = [scale * s0]
-    if order >= 1:
-        out.append(-scale * inv_h * (d * s0 + sums[1]))
-    if order >= 2:
-        out.append(scale * inv_h**2 * (d * (d + 1) * s0 + 2 * (d + 1) * sums[1] + sums[2]))
-    return tuple(out)
-
-
 def solve_smoothing_length(kernel: Kernel, mass, smoothing_length, pairs: Pairs, *,
                            eta: float = 1.2, tolerance: float = 1e-8,
                            max_iterations: int = 50, h_max=None,
@@ -200,7 +160,7 @@ def solve_smoothing_length(kernel: Kernel, mass, smoothing_length, pairs: Pairs,
     log_target_c = sg(log_target)
 
     def newton_quantities(h, m, p, log_t):
-        rho, drho = _density_and_derivatives(kernel, m, h, p, order=1)
+        rho, drho = density_and_h_derivatives(kernel, m, h, p, order=1)
         g = jnp.log(rho) + dim * jnp.log(h) - log_t
         slope = dim + h * drho / rho                            # dG/dlog h = d Omega
         return rho, drho, g, slope
@@ -241,7 +201,7 @@ def solve_smoothing_length(kernel: Kernel, mass, smoothing_length, pairs: Pairs,
     h_star = checkpoint_name(sg(h_star), ROOT_NAME)
 
     # Final differentiable pass (implicit differentiation, see docstring).
-    rho, drho, d2rho = _density_and_derivatives(kernel, mass, h_star, pairs)
+    rho, drho, d2rho = density_and_h_derivatives(kernel, mass, h_star, pairs)
     g = jnp.log(rho) + dim * jnp.log(h_star) - log_target
     slope = sg(dim + h_star * drho / rho)
     limited = ((h_star >= h_cap) & (g < 0)) | ((h_star <= h_floor) & (g > 0))

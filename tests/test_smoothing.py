@@ -557,11 +557,11 @@ def test_float32_solve():
                                        ("wendland_c2", 3), ("wendland_c4", 2)])
 def test_density_h_derivatives_equal_autodiff_of_the_sum(name, dim):
     """The density pass sums the kernel profile's q-derivatives and scales per particle
-    (smoothing._density_and_derivatives); its rho, d rho/dh and d^2 rho/dh^2 must equal the
-    direct sum rho_i(h_i) = sum_j m_j W(r_ij, h_i) (density.density_sum) and its first and
-    second derivatives in h_i by forward-mode autodiff, to round-off."""
-    from jaxsph.density import density_sum
-    from jaxsph.smoothing import _density_and_derivatives
+    (density.density_and_h_derivatives); its rho, d rho/dh and d^2 rho/dh^2 must equal the
+    direct sum rho_i(h_i) = m_i W(0, h_i) + sum_j m_j W(r_ij, h_i), written here with
+    kernel.w per pair, and its first and second derivatives in h_i by forward-mode
+    autodiff, to round-off."""
+    from jaxsph.density import density_and_h_derivatives
 
     kernel = get_kernel(name, dim)
     rng = np.random.default_rng(dim)
@@ -570,10 +570,10 @@ def test_density_h_derivatives_equal_autodiff_of_the_sum(name, dim):
     m = jnp.asarray(rng.uniform(0.5, 1.5, n) / n)
     h = jnp.asarray(rng.uniform(0.6, 1.4, n) * 0.6 * n ** (-1.0 / dim))
     pairs = make_pairs(x, all_pairs().allocate(x), free()[0])
-    got = _density_and_derivatives(kernel, m, h, pairs, order=2)
+    got = density_and_h_derivatives(kernel, m, h, pairs, order=2)
 
     def rho(h_):
-        return density_sum(kernel, m, h_, pairs)
+        return m * kernel.w(0.0, h_) + pairs.sum(pairs.at_j(m) * kernel.w(pairs.r, pairs.at_i(h_)))
 
     ones = jnp.ones_like(h)
     drho = jax.jvp(rho, (h,), (ones,))[1]                      # rho_i depends on h_i alone
@@ -581,7 +581,7 @@ def test_density_h_derivatives_equal_autodiff_of_the_sum(name, dim):
     for value, want in zip(got, (rho(h), drho, d2rho)):
         np.testing.assert_allclose(value, want, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(want))))
     for order in (0, 1):
-        lower = _density_and_derivatives(kernel, m, h, pairs, order=order)
+        lower = density_and_h_derivatives(kernel, m, h, pairs, order=order)
         assert len(lower) == order + 1
         for a, b in zip(lower, got):
             np.testing.assert_array_equal(a, b)
