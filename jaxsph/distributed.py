@@ -82,8 +82,8 @@ def check_supported(model: Model, state, *, params=None, config: dict | None = N
         problems.append("gravity / collisionless particles")
     if config.get("timesteps", "global") != "global":
         problems.append("individual time steps (timesteps=individual)")
-    if config.get("switch") == "cullen-dehnen":
-        problems.append("the cullen-dehnen switch (its signal speed runs over every listed "
+    if config.get("switch") in ("cullen-dehnen", "cullen-dehnen-full"):
+        problems.append(f"the {config['switch']} switch (its signal speed runs over every listed "
                         "candidate, which depends on where each device's list was rebuilt)")
     if config.get("boundary") == "frozen":
         problems.append("frozen boundaries (boundary=frozen)")

@@ -66,7 +66,7 @@ CLASS_FRACTIONS = (1.0 / 64.0, 1.0 / 16.0, 1.0 / 4.0)
 PAIR_HEADROOM = 2.0         # pair slots of a class: P * fraction * this (active rows are
                             # often the dense ones), capped at P
 MIN_CLASS = 32              # no class below this many active particles (compile time)
-UNSUPPORTED_SWITCHES = ("balsara", "morris-monaghan", "cullen-dehnen")
+UNSUPPORTED_SWITCHES = ("balsara", "morris-monaghan", "cullen-dehnen", "cullen-dehnen-full")
 
 
 class Carry(NamedTuple):

@@ -59,7 +59,8 @@ def random_gas(n=40, seed=0, dim=1, extra=False):
     v = jax.random.normal(k2, (n, dim))
     m = jax.random.uniform(k3, (n,), minval=0.5, maxval=1.5) / n
     u = jax.random.uniform(k4, (n,), minval=0.5, maxval=2.0)
-    ex = {"alpha": jnp.linspace(0.1, 1.0, n)} if extra else None
+    ex = {"alpha": jnp.linspace(0.1, 1.0, n), "div_v_lag": jnp.linspace(-2.0, 1.0, n)} \
+        if extra else None
     return make_state(x, v, m, u, 0.15 * dim, extra=ex)
 
 
@@ -183,7 +184,7 @@ def test_signal_viscosity_two_particles_by_hand():
     assert float(jnp.max(jnp.abs(rates.acceleration))) == 0.0
 
 
-@pytest.mark.parametrize("switch", ["none", "balsara", "cullen-dehnen"])
+@pytest.mark.parametrize("switch", ["none", "balsara", "cullen-dehnen", "cullen-dehnen-full"])
 def test_switched_viscosities_conserve_momentum_and_energy(switch):
     state = random_gas(dim=2, extra=True)
     for form in ("monaghan", "signal"):

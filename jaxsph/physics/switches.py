@@ -10,6 +10,9 @@
 - cullen-dehnen (Cullen & Dehnen 2010, simplified; see `cullen_dehnen`): alpha_loc from a
   Balsara-limited compression indicator, an instant rise to alpha_loc, decay on
   tau_i = h_i / (2 l v_sig,i).
+- cullen-dehnen-full (Cullen & Dehnen 2010 eqs. 12-18; see `cullen_dehnen_full`): the
+  shock indicator from the rate of change of the compression, d(div v)/dt, its
+  R_i-and-shear-tensor limiter, and div v from the linearly exact velocity gradient.
 Parameters (params["viscosity"], the viscosity term's sub-dict): "alpha" is alpha_max,
 "alpha_min" and "decay" (= l, 0.1-0.2 in MM97) for the time-dependent switches. The seed
 of State.extra["alpha"] is declared as a function of params (Term.extra_init: alpha_max),
@@ -28,12 +31,15 @@ import jax.numpy as jnp
 
 from jaxsph.arrays import dot, norm2
 from jaxsph.kernels import Kernel
+from jaxsph.physics import gradients
 from jaxsph.physics.common import relative_velocity, symmetric_grad_w
 from jaxsph.physics.term import Term
 from jaxsph.physics.viscosity import signal_speed
 from jaxsph.state import Rates
 
-SWITCH_NAMES = ("none", "balsara", "morris-monaghan", "cullen-dehnen")
+SWITCH_NAMES = ("none", "balsara", "morris-monaghan", "cullen-dehnen", "cullen-dehnen-full")
+# The switches that evolve State.extra["alpha"] (and read alpha_min, decay from params).
+TIME_DEPENDENT = ("morris-monaghan", "cullen-dehnen", "cullen-dehnen-full")
 
 # Balsara's (1995) floor, in units of c_i / h_i, that keeps s_i finite in still gas.
 BALSARA_FLOOR = 1e-4
@@ -200,6 +206,114 @@ def cullen_dehnen(kernel: Kernel) -> Switch:
                   Term("viscosity_switch", rates, extra_init={"alpha": _alpha_start}), ("alpha",))
 
 
+def velocity_gradient(kernel: Kernel, state, fields, pairs):
+    """The linearly exact SPH velocity gradient (Cullen & Dehnen 2010 eqs. 18-19; Price
+    2012 eq. 86), exact for a linear velocity field on any particle distribution:
+
+        (grad v)_i = D_i T_i^-1,   D_i^ab = sum_j m_j (v_j - v_i)_a d_b W_ij(h_i),
+                                   T_i^cb = sum_j m_j (r_j - r_i)_c d_b W_ij(h_i)
+
+    (T is symmetric: grad W_ij is along r_ij; T ~ rho_i I on a regular lattice). A particle
+    whose T is near-singular (`gradients._inverse`) takes the standard estimate D_i / rho_i.
+
+    Returns:
+      [n, dim, dim] (grad v)_i^ab = d v_a / d x_b.
+    """
+    dim = state.position.shape[1]
+    grad_w = symmetric_grad_w(kernel, pairs, fields.smoothing_length, False)
+    m_j = pairs.at_j(state.mass)
+    v_ji = -relative_velocity(state.velocity, pairs)                   # v_j - v_i
+    x_ji = jnp.where(pairs.mask[:, None], -pairs.dx, 0.0)              # r_j - r_i
+    upper = gradients._upper(dim)
+    full = [(a, b) for a in range(dim) for b in range(dim)]
+    sums = pairs.sums(*(m_j * v_ji[:, a] * grad_w[:, b] for a, b in full),
+                      *(m_j * x_ji[:, a] * grad_w[:, b] for a, b in upper))
+    d = jnp.stack([jnp.stack(sums[a * dim:(a + 1) * dim], -1) for a in range(dim)], -2)
+    t_inv, ok = gradients._inverse(dict(zip(upper, sums[dim * dim:])), dim)
+    corrected = jnp.einsum("nac,ncb->nab", d, t_inv)
+    return jnp.where(ok[:, None, None], corrected, d / fields.density[:, None, None])
+
+
+def _zero_lag(state, params):
+    """Initial div_v_lag: 0 (the first steps' d(div v)/dt is then div v / tau, a transient
+    of a few signal-crossing times while alpha starts at alpha_max anyway)."""
+    return jnp.zeros_like(state.internal_energy)
+
+
+def cullen_dehnen_full(kernel: Kernel) -> Switch:
+    """Cullen & Dehnen (2010) switch with their shock indicator and limiter.
+
+    With H_i = support * h_i (CD10's h) and v_sig,i = max_j (c_i + c_j - 3 w_ij) as in
+    `cullen_dehnen`:
+      div v_i and the shear tensor S_i (the traceless symmetric part of grad v) from the
+        linearly exact gradient (`velocity_gradient`; CD10 eqs. 18-19);
+      R_i = (1/rho_i) sum_j sign(div v_j) m_j W_ij(h_i), self included        (eq. 17)
+      xi_i = |2 (1 - R_i)^4 div v_i|^2 / (|2 (1 - R_i)^4 div v_i|^2 + tr(S_i S_i^T))
+        (eq. 18; 1 where both vanish, e.g. still gas in 1D)
+      A_i = xi_i max(-d(div v)_i/dt, 0)                                        (eq. 13)
+      alpha_loc,i = alpha_max H_i^2 A_i / (v_sig,i^2 + H_i^2 A_i), >= alpha_min  (eq. 14)
+      alpha_i rises to alpha_loc at once (the viscosity uses max(alpha_i, alpha_loc,i);
+        the stored alpha_i climbs on h_i / v_sig,i), else decays to it on
+        tau_i = H_i / (2 l v_sig,i)                                            (eq. 16)
+    d(div v)/dt: CD10 take it from the accelerations of the previous step and SWIFT's
+    SPHENIX (Borrow et al. 2022 eq. 28) by differencing div v over the last step; here the
+    state carries a lagged copy y_i = State.extra["div_v_lag"] that relaxes to div v on the
+    signal-crossing time tau_y,i = h_i / v_sig,i,  dy_i/dt = (div v_i - y_i) / tau_y,i, and
+    d(div v)_i/dt = (div v_i - y_i) / tau_y,i: the Lagrangian derivative low-pass filtered
+    over tau_y (a few steps: dt <= C_CFL h / v_sig keeps the explicit update stable),
+    available to every integrator through the ordinary rates. Steady compression
+    (homologous collapse, a converging flow at constant div v) then raises no viscosity,
+    unlike `cullen_dehnen`, whose indicator is the compression itself.
+    """
+    def local(state, fields, pairs, params):
+        visc = params["viscosity"]
+        dim = state.position.shape[1]
+        h = fields.smoothing_length
+        grad_v = velocity_gradient(kernel, state, fields, pairs)
+        div = sum(grad_v[:, a, a] for a in range(dim))
+        sym = 0.5 * (grad_v + jnp.swapaxes(grad_v, 1, 2))
+        shear2 = sum((sym[:, a, b] - (div / dim if a == b else 0.0)) ** 2
+                     for a in range(dim) for b in range(dim))
+        w_i = jnp.where(pairs.mask, kernel.w(pairs.r, pairs.at_i(h)), 0.0)
+        sign = jnp.sign(div)
+        r_sum = state.mass * sign * kernel.w(jnp.zeros_like(h), h) + pairs.sum(
+            pairs.at_j(sign * state.mass) * w_i)
+        big_r = r_sum / fields.density
+        lim = (2.0 * (1.0 - big_r) ** 4 * div) ** 2
+        den = lim + shear2
+        xi = jnp.where(den > 0, lim / jnp.where(den > 0, den, 1.0), 1.0)
+        wide = pairs if pairs.wide is None else pairs.wide
+        v_sig = jnp.maximum(wide.max(signal_speed(state, fields, wide)[0]),
+                            fields.sound_speed)
+        ok = v_sig > 0
+        inv_tau_y = jnp.where(ok, v_sig / h, 0.0)
+        lag = state.extra["div_v_lag"]
+        d_div = (div - lag) * inv_tau_y
+        a = xi * jnp.maximum(-d_div, 0.0)
+        h2a = (kernel.support * h) ** 2 * a
+        den = h2a + v_sig**2
+        alpha_loc = visc["alpha"] * jnp.where(den > 0, h2a / jnp.where(den > 0, den, 1.0), 0.0)
+        return jnp.maximum(alpha_loc, visc["alpha_min"]), v_sig, d_div
+
+    def rates(state, fields, pairs, params):
+        alpha_loc, v_sig, d_div = local(state, fields, pairs, params)
+        alpha = state.extra["alpha"]
+        h = fields.smoothing_length
+        decay = 2.0 * params["viscosity"]["decay"] * v_sig / (kernel.support * h)  # 1/tau_i
+        rise = v_sig / h
+        d_alpha = (alpha_loc - alpha) * jnp.where(alpha > alpha_loc, decay, rise)
+        return Rates(jnp.zeros_like(state.velocity), jnp.zeros_like(state.internal_energy),
+                     {"alpha": d_alpha, "div_v_lag": d_div})
+
+    def factor(state, fields, pairs, params):
+        alpha_loc, _, _ = local(state, fields, pairs, params)
+        return _over_alpha_max(jnp.maximum(state.extra["alpha"], alpha_loc), params)
+
+    term = Term("viscosity_switch", rates,
+                extra_init={"alpha": _alpha_start, "div_v_lag": _zero_lag})
+    return Switch("cullen-dehnen-full", factor, term, ("alpha", "div_v_lag"))
+
+
 def get_switch(name: str, kernel: Kernel) -> Switch | None:
     """The switch called `name` (one of SWITCH_NAMES); "none" returns None."""
     if name == "none":
@@ -210,6 +324,8 @@ def get_switch(name: str, kernel: Kernel) -> Switch | None:
         return morris_monaghan(kernel)
     if name == "cullen-dehnen":
         return cullen_dehnen(kernel)
+    if name == "cullen-dehnen-full":
+        return cullen_dehnen_full(kernel)
     raise ValueError(f"unknown viscosity switch {name!r}; valid: {', '.join(SWITCH_NAMES)}")
 
 
@@ -229,4 +345,7 @@ def init_extra(switch: Switch | None, state, alpha0):
         return state
     alpha = jnp.broadcast_to(jnp.asarray(alpha0, state.internal_energy.dtype),
                              state.internal_energy.shape)
-    return state.replace(extra={**state.extra, "alpha": alpha})
+    extra = {**state.extra, "alpha": alpha}
+    if "div_v_lag" in switch.extra_fields:
+        extra["div_v_lag"] = _zero_lag(state, None)
+    return state.replace(extra=extra)

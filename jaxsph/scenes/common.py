@@ -22,7 +22,13 @@ from jaxsph.neighbours import get_search
 from jaxsph.physics.boundary import frozen
 from jaxsph.physics.conductivity import conductivity
 from jaxsph.physics.hydro import FORMULATIONS, GRADIENTS, hydro
-from jaxsph.physics.switches import SWITCH_NAMES, get_switch, init_extra, switch_params
+from jaxsph.physics.switches import (
+    SWITCH_NAMES,
+    TIME_DEPENDENT,
+    get_switch,
+    init_extra,
+    switch_params,
+)
 from jaxsph.physics.term import compose
 from jaxsph.physics.viscosity import VISCOSITY_FORMS, get_viscosity
 from jaxsph.scenes.base import Parameter
@@ -64,7 +70,8 @@ def hydro_parameters(*, gamma: float, smoothing: str = "variable", eta: float = 
                   "1997); none: no viscosity term", choices=VISCOSITY_FORMS + ("none",)),
         Parameter("switch", switch, str,
                   "viscosity switch (alpha is then alpha_max): none, balsara (1995), "
-                  "morris-monaghan (1997), cullen-dehnen (2010, simplified)", choices=SWITCH_NAMES),
+                  "morris-monaghan (1997), cullen-dehnen (2010, simplified), cullen-dehnen-full "
+                  "(2010: d(div v)/dt indicator, R_i-shear limiter)", choices=SWITCH_NAMES),
         Parameter("alpha_min", 0.1, float, "floor of the time-dependent alpha", low=0.0),
         Parameter("decay", 0.1, float, "l in the switch decay time tau = h / (l c)",
                   low=0.0, high=1.0, low_open=True),
@@ -114,7 +121,7 @@ def hydro_params(config: dict) -> dict:
     if viscosity_on(config):
         params["viscosity"] = {"alpha": f(config["alpha"]), "beta": f(config["beta"]),
                                "epsilon": f(config["epsilon"])}
-        if config["switch"] in ("morris-monaghan", "cullen-dehnen"):
+        if config["switch"] in TIME_DEPENDENT:
             params["viscosity"].update(
                 {k: f(v) for k, v in switch_params(alpha_min=config["alpha_min"],
                                                    decay=config["decay"]).items()})
