@@ -1,7 +1,9 @@
 """Issue 14's remedies side by side: density-energy vs pressure-energy SPH, kernel vs
-integral-approach gradients, on the square, Gresho and Kelvin-Helmholtz scenes; each case
-one run of the public CLI path (build, simulate.run, the scene's report) with
-`formulation` / `gradients` switched and everything else at the scene defaults.
+integral-approach gradients, the simplified vs the full Cullen & Dehnen (2010) switch
+(and its floor alpha_min), on the square, Gresho, Kelvin-Helmholtz scenes and the tubes;
+each case one run of the public CLI path (build, simulate.run, the scene's report) with
+`formulation` / `gradients` / `switch` / `alpha_min` set and everything else at the
+scene defaults.
 
     python experiments/formulations.py CASE SCHEME     # one run -> results/formulations/
     python experiments/formulations.py --render        # -> results/formulations.md
@@ -29,12 +31,17 @@ OUT = os.path.join(HERE, "results", "formulations")
 SCHEMES = {"density-energy": {}, "pressure-energy": {"formulation": "pressure-energy"},
            "integral": {"gradients": "integral"},
            "pressure-energy+integral": {"formulation": "pressure-energy",
-                                        "gradients": "integral"}}
+                                        "gradients": "integral"},
+           "cullen-dehnen-full": {"switch": "cullen-dehnen-full"},
+           "alpha_min=0": {"alpha_min": 0.0},
+           "cullen-dehnen-full+alpha_min=0": {"switch": "cullen-dehnen-full", "alpha_min": 0.0}}
 CASES = {
     "square_n32": ("square", dict(n=32, t_end=4.0, outputs=4)),
     "gresho_n32": ("gresho", dict(n=32, t_end=1.0, outputs="0.5")),
     "gresho_n64": ("gresho", dict(n=64, t_end=1.0, outputs="0.5")),
     "gresho_n128": ("gresho", dict(n=128, t_end=1.0, outputs="0.5")),
+    "gresho_n32_t3": ("gresho", dict(n=32, t_end=3.0, outputs="1,2")),
+    "gresho_n64_t3": ("gresho", dict(n=64, t_end=3.0, outputs="1,2")),
     "kh_n32": ("kelvin-helmholtz", dict(n=32, t_end=1.5, outputs=6)),
     "kh_n64": ("kelvin-helmholtz", dict(n=64, t_end=1.5, outputs=6)),
     "sod": ("sod", {}),
@@ -91,7 +98,8 @@ METRICS.update({tube: (("density", "L1(rho)", ".3e"), ("pressure", "L1(P)", ".3e
 
 def render() -> str:
     rows = _rows()
-    lines = ["# Density-energy vs pressure-energy, kernel vs integral gradients (issue 14)", "",
+    lines = ["# Density-energy vs pressure-energy, kernel vs integral gradients, and the "
+             "viscosity switch (issue 14)", "",
              "`python experiments/formulations.py CASE SCHEME`, one process per run, two runs "
              "at a time on the shared 2-core machine (CPU s include compilation). Scene "
              "defaults otherwise: variable h (grad-h terms with kernel gradients), cubic "
@@ -116,15 +124,16 @@ def render() -> str:
         lines += [f"| {k} | {r['n_particles']} | {r['steps']} | {r['cpu_s']:.0f} |"
                   for k, r in present]
         lines.append("")
-    lines += _gresho_convergence(rows)
+    lines += _gresho_convergence(rows) + _gresho_convergence(rows, 3.0) + _switches(rows)
     return "\n".join(lines)
 
 
-def _gresho_convergence(rows):
-    """L1(v_phi) at the last output against n per scheme, with the order between sizes."""
+def _gresho_convergence(rows, t_end=1.0):
+    """L1(v_phi) at t_end against n per scheme, with the order between sizes."""
     sizes = [(case, overrides["n"]) for case, (scene, overrides) in CASES.items()
-             if scene == "gresho"]
-    out = ["## Gresho convergence: L1(v_phi) at t = 1 (order = -d log L1 / d log n)", "",
+             if scene == "gresho" and overrides["t_end"] == t_end]
+    out = [f"## Gresho convergence: L1(v_phi) at t = {t_end:g} (order = -d log L1 / d log n)",
+           "",
            "| scheme | " + " | ".join(f"n = {n}" for _, n in sizes) + " | orders |",
            "|---|" + "---|" * len(sizes) + "---|"]
     for scheme in SCHEMES:
@@ -137,6 +146,27 @@ def _gresho_convergence(rows):
                   if a is not None and b is not None]
         out.append(f"| {scheme} | " + " | ".join("" if v is None else f"{v:.4f}" for v in l1)
                    + " | " + ", ".join(orders) + " |")
+    return out + [""]
+
+
+SWITCH_SCHEMES = ("density-energy", "cullen-dehnen-full", "alpha_min=0",
+                  "cullen-dehnen-full+alpha_min=0")
+
+
+def _switches(rows):
+    """The simplified (default) vs the full Cullen-Dehnen switch, with the floor alpha_min
+    at its default 0.1 and at 0: each case's first metric at its last output."""
+    out = ["## Viscosity switch: simplified (default) vs full Cullen & Dehnen (2010), "
+           "alpha_min = 0.1 (default) and 0", "",
+           "| case | metric | " + " | ".join(SWITCH_SCHEMES) + " |",
+           "|---|---|" + "---|" * len(SWITCH_SCHEMES)]
+    for case, (scene, _) in CASES.items():
+        if (case, "cullen-dehnen-full") not in rows:
+            continue
+        key, label, fmt = METRICS[scene][0]
+        cells = [format(rows[(case, s)]["report"]["outputs"][-1][key], fmt)
+                 if (case, s) in rows else "" for s in SWITCH_SCHEMES]
+        out.append(f"| {case} | {label} | " + " | ".join(cells) + " |")
     return out + [""]
 
 

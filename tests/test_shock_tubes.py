@@ -72,8 +72,12 @@ def test_strong_shock_problem_3():
     assert e["pressure"] / 460.894 < 2.5e-2  # relative to the star pressure
 
 
-@pytest.mark.parametrize("name,smoothing", [("sod", "variable"), ("rarefaction", "variable"),
-                                            ("strong-shock", "fixed")])
+# Default suite: Sod (the shock case, both assertions); the other two are slow (63 s and
+# 44 s of a CI run; the rarefaction asserts only finiteness; tests/test_extremes.py keeps
+# a viscosity-off Sod at 64 per unit length in the default suite).
+@pytest.mark.parametrize("name,smoothing", [
+    ("sod", "variable"), pytest.param("rarefaction", "variable", marks=pytest.mark.slow),
+    pytest.param("strong-shock", "fixed", marks=pytest.mark.slow)])
 def test_viscosity_off_runs_and_is_worse(name, smoothing):
     # Problem 3 without viscosity uses fixed h (the talk's version): with variable h the
     # interpenetrating particles pair up, h falls to its floor and the run stops with a
