@@ -9,7 +9,8 @@ reshuffled its particles, so r_f(t) / r_f(0) - 1 is the difference of two such d
 standard deviation sqrt(2) sigma_f. Tolerance: 3 sqrt(2) sigma_f. Energy: the tree's
 potential (same plan) plus kinetic, max |E(t) / E(0) - 1|.
     taskset -c 1 python experiments/nbody_equilibrium.py [--n 4096] [--models plummer]
-Writes experiments/results/nbody_equilibrium_<model>.{json,md} per model.
+Writes experiments/results/nbody_equilibrium_<model>.{json,md} per model (suffixes
+_cacc<c>, _n<N>, _<k>tcr name a non-default c_acc, N, crossings).
 """
 
 from __future__ import annotations
@@ -54,6 +55,8 @@ def main():
                          "results get the suffix _cacc<value>")
     args = ap.parse_args()
     suffix = "" if args.c_acc is None else f"_cacc{args.c_acc:g}"
+    if args.n != 4096 or args.crossings:
+        suffix += f"_n{args.n}" + (f"_{args.crossings:g}tcr" if args.crossings else "")
     for model in args.models.split(","):
         if args.crossings:
             CROSSINGS[model] = args.crossings
