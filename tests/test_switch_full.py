@@ -2,9 +2,9 @@
 
 Exact checks: the linearly exact velocity gradient (CD10 eqs. 18-19) reproduces any linear
 velocity field on a disordered, unequal-mass particle set, edges included; the indicator
-A_i = xi_i max(-d(div v)/dt, 0) vanishes in steady compression (d(div v)/dt = 0), in pure
-shear (xi = 0: div v = 0 with a nonzero shear tensor) and in expansion, where the
-simplified switch's compression indicator does not; growing compression raises
+A_i = xi_i max(-d(div v)/dt, 0) vanishes in steady compression (d(div v)/dt = 0; the
+simplified switch's indicator, the compression itself, does not), in pure shear (xi = 0:
+div v = 0 with a nonzero shear tensor) and in expansion; growing compression raises
 alpha_loc to CD10 eq. 14's value; d(div v)/dt is the lag's relaxation rate. A Sod run
 against the exact solution: the shock gets alpha near alpha_max, still gas decays to
 alpha_min.
