@@ -28,7 +28,10 @@ def _enable_compilation_cache():
     tests build the same scene (a new model, so a new jit, with the same program), and a
     cache hit skips the compilation (the executable read back is the one compiled). The
     cache lives in a fresh folder per test session (JAXSPH_COMPILATION_CACHE=DIR to keep one
-    across sessions; JAXSPH_COMPILATION_CACHE=off to compile everything). An earlier
+    across sessions; JAXSPH_COMPILATION_CACHE=off to compile everything), made by the
+    session's first process and named to the pytest-xdist workers it starts through the
+    same variable, so the two workers share it (a program one compiled is read by the
+    other) and only the first process removes it. An earlier
     suite-wide cache crashed inside XLA, in runs before the per-module
     `_free_compiled_programs` above kept the suite below the kernel's memory-map limit (the
     likely cause); with it, full runs with the cache on have not crashed."""
@@ -44,6 +47,7 @@ def _enable_compilation_cache():
 
         cache = tempfile.mkdtemp(prefix="jaxsph-test-cache-")
         atexit.register(shutil.rmtree, cache, ignore_errors=True)
+        os.environ["JAXSPH_COMPILATION_CACHE"] = cache      # inherited by the workers
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
