@@ -105,19 +105,56 @@ def test_steady_compression_shear_and_expansion_raise_no_viscosity(dim):
 
 @pytest.mark.parametrize("dim", [1, 2, 3])
 def test_growing_compression_sets_cd10_alpha_loc(dim):
-    # v = -x with a lag of 0: div v = -dim, d(div v)/dt = -dim v_sig / h (< 0: compression
-    # growing), R_i = -1 (every neighbour compresses) and no shear, so xi = 1 and
-    # alpha_loc = alpha_max H^2 A / (v_sig^2 + H^2 A) with A = dim v_sig / h and H = 2 h.
-    s, rates, state = _alpha_loc(dim, lambda x: -x, 0.0)
-    d_div = rates["div_v_lag"]                       # dy/dt = (div v - y) / tau_y
-    h = np.asarray(state.smoothing_length)
-    v_sig = -d_div * h / dim
-    a = -d_div
-    expected = 1.0 * (2 * h) ** 2 * a / (v_sig**2 + (2 * h) ** 2 * a)
-    np.testing.assert_allclose(s, expected, rtol=1e-12)
-    assert s.min() > 0.15                            # above alpha_min = 0.1: switched on
-    # The stored alpha (0.1 < alpha_loc) climbs towards alpha_loc.
-    assert rates["alpha"].min() > 0
+    # v = -5 x with a lag of 0: div v = -5 dim and d(div v)/dt = -5 dim / tau_y < 0
+    # (compression growing; 1/tau_y = (c + approach speed) / h, the Courant signal);
+    # R_i = -1 (every neighbour compresses) and no shear, so xi = 1 and, with H = 2 h,
+    # alpha_loc = alpha_max H^2 A / (v_sig^2 + H^2 A), A = 5 dim / tau_y (CD10 eqs.
+    # 13-14); the factor is max(alpha_i = alpha_min, alpha_loc) / alpha_max.
+    from jaxsph.physics.common import courant_speed
+    from jaxsph.physics.viscosity import signal_speed
+
+    switch, state, fields, pairs, kernel = _pieces(dim, lambda x: -5.0 * x, 0.0)
+    s = np.asarray(jax.jit(switch.factor)(state, fields, pairs, PARAMS))
+    rates = jax.jit(switch.term.rates)(state, fields, pairs, PARAMS)
+    h = np.asarray(fields.smoothing_length)
+    inv_tau = np.asarray(courant_speed(kernel, state, fields, pairs)) / h
+    np.testing.assert_allclose(np.asarray(rates.extra["div_v_lag"]), -5 * dim * inv_tau,
+                               rtol=1e-12)                   # dy/dt = (div v - y) / tau_y
+    v_sig = np.maximum(np.asarray(pairs.max(signal_speed(state, fields, pairs)[0])),
+                       np.asarray(fields.sound_speed))
+    a = 5 * dim * inv_tau
+    alpha_loc = 1.0 * (2 * h) ** 2 * a / (v_sig**2 + (2 * h) ** 2 * a)
+    np.testing.assert_allclose(s, np.maximum(alpha_loc, 0.1), rtol=1e-12)
+    on = alpha_loc > 0.1                             # switched on above alpha_min (in this
+    assert on.any()                                  # small set: the central particles)
+    # The stored alpha (0.1 < alpha_loc) climbs towards alpha_loc there.
+    assert float(rates.extra["alpha"][on].min()) > 0
+
+
+def test_extreme_contact_stays_finite():
+    # A contact in pressure balance with a density ratio 1e4 (equal masses, 1D): the
+    # sound speed jumps 100x, so the dense side's signal speed v_sig,i ~ c_i + c_j is ~50x
+    # its own Courant speed, which sets dt there. The lag relaxes on the Courant time
+    # (dt <= C_CFL tau_y: stable); relaxing on h / v_sig instead went non-finite at step
+    # 152 of this run (t = 0.086).
+    from jaxsph.problem import problem
+    from jaxsph.simulate import run
+
+    dx = 1.0 / 400
+    left = -0.5 + dx * (np.arange(200) + 0.5)
+    right = 1e4 * dx * (np.arange(12) + 0.5)
+    x = np.concatenate([left, right])
+    u = 1.0 / ((5.0 / 3.0 - 1.0) * np.where(x < 0, 1.0, 1e-4))      # P = 1 everywhere
+    setup = problem(position=x, mass=dx, internal_energy=u,
+                    box=Box((-0.5,), (13e4 * dx,), False), output_times=[0.1],
+                    switch="cullen-dehnen-full", gamma=5.0 / 3.0, neighbours="all_pairs")
+    result = run(setup.model, setup.state, setup.params, output_times=setup.output_times)
+    state = result.final_state
+    assert result.steps > 150
+    for value in (state.position, state.velocity, state.internal_energy,
+                  state.extra["alpha"], state.extra["div_v_lag"]):
+        assert np.all(np.isfinite(np.asarray(value)))
+    assert float(jnp.max(state.extra["alpha"])) <= 1.0
 
 
 def test_sod_full_switch_against_exact():

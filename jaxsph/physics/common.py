@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from jaxsph.arrays import dot
 from jaxsph.kernels import Kernel
 from jaxsph.state import Pairs
 
@@ -26,6 +27,17 @@ def within_support(kernel: Kernel, pairs: Pairs, smoothing_length):
     reach = kernel.support * jnp.maximum(pairs.at_i(smoothing_length),
                                          pairs.at_j(smoothing_length))
     return pairs.mask & (pairs.r < reach)
+
+
+def courant_speed(kernel: Kernel, state, fields, pairs: Pairs):
+    """c_i + max_j max(-v_ij . r_ij / |r_ij|, 0) over the pairs within support: [n], the
+    signal speed of the hydro term's Courant limit dt_i = C_CFL h_i / (this)."""
+    v_ij = relative_velocity(state.velocity, pairs)
+    safe_r = jnp.where(pairs.mask & (pairs.r > 0), pairs.r, 1.0)
+    w_ij = jnp.where(pairs.mask, dot(v_ij, pairs.dx) / safe_r, 0.0)
+    near = within_support(kernel, pairs, fields.smoothing_length)
+    approach = pairs.max(jnp.where(near, jnp.maximum(-w_ij, 0.0), 0.0), initial=0.0)
+    return fields.sound_speed + approach
 
 
 def relative_velocity(velocity, pairs: Pairs):

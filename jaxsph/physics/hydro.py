@@ -51,9 +51,9 @@ from jaxsph.density import density_and_h_derivatives
 from jaxsph.kernels import Kernel
 from jaxsph.physics.common import (
     courant_limits,
+    courant_speed,
     relative_velocity,
     symmetric_grad_w,
-    within_support,
 )
 from jaxsph.physics.gradients import integral_gradients
 from jaxsph.physics.term import Term, limited_term
@@ -154,13 +154,8 @@ def hydro(kernel: Kernel, *, symmetrise: bool = False, grad_h: bool = False,
         # Courant condition with the pairwise approach speed added to c_i: without it an
         # inviscid run (alpha = beta = 0) lets particles cross within one step where a cold
         # gas is hit by a fast flow (Problem 3: c = 0.12 against v ~ 20).
-        v_ij = relative_velocity(state.velocity, pairs)
-        safe_r = jnp.where(pairs.mask & (pairs.r > 0), pairs.r, 1.0)
-        w_ij = jnp.where(pairs.mask, dot(v_ij, pairs.dx) / safe_r, 0.0)
-        near = within_support(kernel, pairs, fields.smoothing_length)
-        approach = pairs.max(jnp.where(near, jnp.maximum(-w_ij, 0.0), 0.0), initial=0.0)
         return {CFL: courant_limits(params["timestep"]["cfl"], fields.smoothing_length,
-                                    fields.sound_speed + approach)}
+                                    courant_speed(kernel, state, fields, pairs))}
 
     if formulation == "pressure-energy" or gradients == "integral":
         chosen = rates_general

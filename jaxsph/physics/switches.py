@@ -32,7 +32,7 @@ import jax.numpy as jnp
 from jaxsph.arrays import dot, norm2
 from jaxsph.kernels import Kernel
 from jaxsph.physics import gradients
-from jaxsph.physics.common import relative_velocity, symmetric_grad_w
+from jaxsph.physics.common import courant_speed, relative_velocity, symmetric_grad_w
 from jaxsph.physics.term import Term
 from jaxsph.physics.viscosity import signal_speed
 from jaxsph.state import Rates
@@ -258,10 +258,12 @@ def cullen_dehnen_full(kernel: Kernel) -> Switch:
     d(div v)/dt: CD10 take it from the accelerations of the previous step and SWIFT's
     SPHENIX (Borrow et al. 2022 eq. 28) by differencing div v over the last step; here the
     state carries a lagged copy y_i = State.extra["div_v_lag"] that relaxes to div v on the
-    signal-crossing time tau_y,i = h_i / v_sig,i,  dy_i/dt = (div v_i - y_i) / tau_y,i, and
+    particle's Courant time tau_y,i = h_i / (c_i + max_j approach speed) (the hydro term's
+    dt limit divided by C_CFL), dy_i/dt = (div v_i - y_i) / tau_y,i, and
     d(div v)_i/dt = (div v_i - y_i) / tau_y,i: the Lagrangian derivative low-pass filtered
-    over tau_y (a few steps: dt <= C_CFL h / v_sig keeps the explicit update stable),
-    available to every integrator through the ordinary rates. Steady compression
+    over tau_y (~1 / C_CFL steps). Every step has dt <= C_CFL tau_y,i with C_CFL <= 1, so
+    the explicit update of y is stable for any density or sound-speed contrast; it reaches
+    every integrator through the ordinary rates. Steady compression
     (homologous collapse, a converging flow at constant div v) then raises no viscosity,
     unlike `cullen_dehnen`, whose indicator is the compression itself.
     """
@@ -285,8 +287,7 @@ def cullen_dehnen_full(kernel: Kernel) -> Switch:
         wide = pairs if pairs.wide is None else pairs.wide
         v_sig = jnp.maximum(wide.max(signal_speed(state, fields, wide)[0]),
                             fields.sound_speed)
-        ok = v_sig > 0
-        inv_tau_y = jnp.where(ok, v_sig / h, 0.0)
+        inv_tau_y = courant_speed(kernel, state, fields, pairs) / h
         lag = state.extra["div_v_lag"]
         d_div = (div - lag) * inv_tau_y
         a = xi * jnp.maximum(-d_div, 0.0)
