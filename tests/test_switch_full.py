@@ -158,11 +158,11 @@ def test_extreme_contact_stays_finite():
 
 
 def test_sod_full_switch_against_exact():
-    # Sod (450 particles, t = 0.2): L1(rho) measured 5.14e-3 (simplified switch 5.02e-3;
+    # Sod (450 particles, t = 0.2): L1(rho) measured 5.15e-3 (simplified switch 5.02e-3;
     # results/formulations.md); 6e-3 would mean the shock is under-damped or smeared. The
     # viscosity factor s_i = max(alpha_i, alpha_loc,i) / alpha_max peaks at the shock
-    # (0.18 measured; a Mach 1.7 shock: CD10 eq. 14 gives alpha_loc ~ 4 h |d div v/dt|
-    # / v_sig well below alpha_max) above the post-shock plateau's (0.11).
+    # (a Mach 1.7 shock: CD10 eq. 14 gives alpha_loc ~ 4 h |d div v/dt| / v_sig, well
+    # below alpha_max) above the post-shock plateau's.
     from jaxsph.analysis import l1_errors
     from jaxsph.simulate import run
 
