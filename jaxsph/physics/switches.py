@@ -152,6 +152,16 @@ def morris_monaghan(kernel: Kernel) -> Switch:
                   Term("viscosity_switch", rates, extra_init={"alpha": _alpha_start}), ("alpha",))
 
 
+def _alpha_rate(kernel, state, fields, params, alpha_loc, v_sig):
+    """d alpha_i/dt of the Cullen-Dehnen switches: a climb to alpha_loc on h_i / v_sig,i
+    where alpha_i < alpha_loc, else a decay to it on tau_i = H_i / (2 l v_sig,i)."""
+    alpha = state.extra["alpha"]
+    h = fields.smoothing_length
+    decay = 2.0 * params["viscosity"]["decay"] * v_sig / (kernel.support * h)   # 1/tau_i
+    rise = v_sig / h
+    return (alpha_loc - alpha) * jnp.where(alpha > alpha_loc, decay, rise)
+
+
 def cullen_dehnen(kernel: Kernel) -> Switch:
     """Cullen & Dehnen (2010) switch, simplified.
 
@@ -190,13 +200,8 @@ def cullen_dehnen(kernel: Kernel) -> Switch:
 
     def rates(state, fields, pairs, params):
         alpha_loc, v_sig = local(state, fields, pairs, params)
-        alpha = state.extra["alpha"]
-        h = fields.smoothing_length
-        decay = 2.0 * params["viscosity"]["decay"] * v_sig / (kernel.support * h)  # 1/tau_i
-        rise = v_sig / h
-        d_alpha = (alpha_loc - alpha) * jnp.where(alpha > alpha_loc, decay, rise)
         return Rates(jnp.zeros_like(state.velocity), jnp.zeros_like(state.internal_energy),
-                     {"alpha": d_alpha})
+                     {"alpha": _alpha_rate(kernel, state, fields, params, alpha_loc, v_sig)})
 
     def factor(state, fields, pairs, params):
         alpha_loc, _ = local(state, fields, pairs, params)
@@ -298,11 +303,7 @@ def cullen_dehnen_full(kernel: Kernel) -> Switch:
 
     def rates(state, fields, pairs, params):
         alpha_loc, v_sig, d_div = local(state, fields, pairs, params)
-        alpha = state.extra["alpha"]
-        h = fields.smoothing_length
-        decay = 2.0 * params["viscosity"]["decay"] * v_sig / (kernel.support * h)  # 1/tau_i
-        rise = v_sig / h
-        d_alpha = (alpha_loc - alpha) * jnp.where(alpha > alpha_loc, decay, rise)
+        d_alpha = _alpha_rate(kernel, state, fields, params, alpha_loc, v_sig)
         return Rates(jnp.zeros_like(state.velocity), jnp.zeros_like(state.internal_energy),
                      {"alpha": d_alpha, "div_v_lag": d_div})
 
