@@ -152,6 +152,12 @@ def morris_monaghan(kernel: Kernel) -> Switch:
                   Term("viscosity_switch", rates, extra_init={"alpha": _alpha_start}), ("alpha",))
 
 
+def _wide_signal_speed(state, fields, pairs):
+    """v_sig,i = max(c_i, max_j (c_i + c_j - 3 w_ij)) over the gather pairs (`pairs.wide`)."""
+    wide = pairs if pairs.wide is None else pairs.wide
+    return jnp.maximum(wide.max(signal_speed(state, fields, wide)[0]), fields.sound_speed)
+
+
 def _alpha_rate(kernel, state, fields, params, alpha_loc, v_sig):
     """d alpha_i/dt of the Cullen-Dehnen switches: a climb to alpha_loc on h_i / v_sig,i
     where alpha_i < alpha_loc, else a decay to it on tau_i = H_i / (2 l v_sig,i)."""
@@ -189,9 +195,7 @@ def cullen_dehnen(kernel: Kernel) -> Switch:
         # and sorted searches), not only r < support max(h_i, h_j): the default's accuracy
         # was measured with a window at least this wide (restricting it to the support
         # raised Sod's L1(v) at 200/unit from 2.31e-2 to 3.67e-2 with the same decay).
-        wide = pairs if pairs.wide is None else pairs.wide
-        v_sig = jnp.maximum(wide.max(signal_speed(state, fields, wide)[0]),
-                            fields.sound_speed)
+        v_sig = _wide_signal_speed(state, fields, pairs)
         h2a = (kernel.support * h) ** 2 * a
         den = h2a + fields.sound_speed**2
         ok = den > 0
@@ -289,9 +293,7 @@ def cullen_dehnen_full(kernel: Kernel) -> Switch:
         lim = (2.0 * (1.0 - big_r) ** 4 * div) ** 2
         den = lim + shear2
         xi = jnp.where(den > 0, lim / jnp.where(den > 0, den, 1.0), 1.0)
-        wide = pairs if pairs.wide is None else pairs.wide
-        v_sig = jnp.maximum(wide.max(signal_speed(state, fields, wide)[0]),
-                            fields.sound_speed)
+        v_sig = _wide_signal_speed(state, fields, pairs)
         inv_tau_y = courant_speed(kernel, state, fields, pairs) / h
         lag = state.extra["div_v_lag"]
         d_div = (div - lag) * inv_tau_y
