@@ -27,11 +27,12 @@ from jaxsph.state import Pairs
 DET_FLOOR = 1e-6
 
 
-def _upper(dim: int):
+def upper_entries(dim: int):
+    """The (a, b), a <= b, entries of a symmetric dim x dim matrix."""
     return [(a, b) for a in range(dim) for b in range(a, dim)]
 
 
-def _inverse(t, dim: int):
+def symmetric_inverse(t, dim: int):
     """(C [n, dim, dim] = t^-1, ok [n]) of the symmetric matrices whose upper entries are
     t[(a, b)] [n] (closed form: the adjugate over the determinant)."""
     def e(a, b):
@@ -72,9 +73,9 @@ def integral_gradients(kernel: Kernel, volume, smoothing_length, pairs: Pairs):
     w_i = jnp.where(pairs.mask, kernel.w(pairs.r, h_i), 0.0)
     w_j = jnp.where(pairs.mask, kernel.w(pairs.r, h_j), 0.0)
     vw = pairs.at_j(volume) * w_i
-    keys = _upper(dim)
+    keys = upper_entries(dim)
     sums = pairs.sums(*(vw * x_ji[:, a] * x_ji[:, b] for a, b in keys))
-    c, ok = _inverse(dict(zip(keys, sums)), dim)
+    c, ok = symmetric_inverse(dict(zip(keys, sums)), dim)
 
     def g(c_rows, ok_rows, w, h):
         # C x_ji W, written out per component (no [..., 3] reductions: arrays.dot's reason)

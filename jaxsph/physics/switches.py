@@ -223,7 +223,7 @@ def velocity_gradient(kernel: Kernel, state, fields, pairs):
                                    T_i^cb = sum_j m_j (r_j - r_i)_c d_b W_ij(h_i)
 
     (T is symmetric: grad W_ij is along r_ij; T ~ rho_i I on a regular lattice). A particle
-    whose T is near-singular (`gradients._inverse`) takes the standard estimate D_i / rho_i.
+    whose T is near-singular (`gradients.symmetric_inverse`) takes the standard estimate D_i / rho_i.
 
     Returns:
       [n, dim, dim] (grad v)_i^ab = d v_a / d x_b.
@@ -233,19 +233,19 @@ def velocity_gradient(kernel: Kernel, state, fields, pairs):
     m_j = pairs.at_j(state.mass)
     v_ji = -relative_velocity(state.velocity, pairs)                   # v_j - v_i
     x_ji = jnp.where(pairs.mask[:, None], -pairs.dx, 0.0)              # r_j - r_i
-    upper = gradients._upper(dim)
+    upper = gradients.upper_entries(dim)
     full = [(a, b) for a in range(dim) for b in range(dim)]
     sums = pairs.sums(*(m_j * v_ji[:, a] * grad_w[:, b] for a, b in full),
                       *(m_j * x_ji[:, a] * grad_w[:, b] for a, b in upper))
     d = jnp.stack([jnp.stack(sums[a * dim:(a + 1) * dim], -1) for a in range(dim)], -2)
-    t_inv, ok = gradients._inverse(dict(zip(upper, sums[dim * dim:])), dim)
+    t_inv, ok = gradients.symmetric_inverse(dict(zip(upper, sums[dim * dim:])), dim)
     corrected = jnp.einsum("nac,ncb->nab", d, t_inv)
     return jnp.where(ok[:, None, None], corrected, d / fields.density[:, None, None])
 
 
 def _zero_lag(state, params):
-    """Initial div_v_lag: 0 (the first steps' d(div v)/dt is then div v / tau, a transient
-    of a few signal-crossing times while alpha starts at alpha_max anyway)."""
+    """Initial div_v_lag: 0 (the first steps' d(div v)/dt is then div v / tau_y, a transient
+    of a few Courant times while alpha starts at alpha_max anyway)."""
     return jnp.zeros_like(state.internal_energy)
 
 
