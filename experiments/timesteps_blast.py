@@ -73,7 +73,8 @@ def main():
                      "wall_s": time.perf_counter() - t0,
                      "energy_error": [energy(s) / e0 - 1 for s, _ in g.outputs],
                      "shock": [shock(s, f) for s, f in g.outputs]}
-    variants = (("individual", {}), ("individual, no limiter", {"limiter": False}))
+    variants = (("individual", {}), ("individual, drifted partners", {"drift_partners": True}),
+                ("individual, no limiter", {"limiter": False}))
     for name, kw in variants:
         outs = []
         t0 = time.perf_counter()

@@ -6,6 +6,7 @@ output interval is timed separately), particle updates, the energy error at the
 synchronised output times, and the bin histogram over time (figure).
 
   PYTHONPATH=$PWD taskset -c 1 python experiments/timesteps_evrard.py --n 1024 --t-end 1.5
+      [--cfl 0.15] [--c-acc 0.125] [--drift] [--modes global,individual] [--tag _x]
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ def total_energy(state, params):
     return float(kin + th + potential_energy(state, params))
 
 
-def run_one(setup, mode):
+def run_one(setup, mode, drift_partners=False):
     rows = []
     marks = {}
 
@@ -56,7 +57,8 @@ def run_one(setup, mode):
         result = timesteps.run_individual(setup.model, setup.state, setup.params,
                                           output_times=setup.output_times,
                                           on_output=on_output, max_reallocations=400,
-                                          reallocate_at_outputs=False)
+                                          reallocate_at_outputs=False,
+                                          drift_partners=drift_partners)
         st = result.timesteps
         updates = st.particle_updates
         extra = {"substeps": st.substeps,
@@ -99,17 +101,26 @@ def main():
     parser.add_argument("--t-end", type=float, default=1.5)
     parser.add_argument("--modes", default="global,individual")
     parser.add_argument("--tag", default="")
+    parser.add_argument("--cfl", type=float, default=None,
+                        help="Courant number (default: the scene's, 0.3); named in the file")
+    parser.add_argument("--c-acc", type=float, default=None,
+                        help="acceleration criterion (default: the scene's, 0.25); named in the file")
+    parser.add_argument("--drift", action="store_true",
+                        help="individual: drift the inactive partners' rho and h (GADGET-2)")
     args = parser.parse_args()
-    tag = f"timesteps_evrard_n{args.n}_t{args.t_end:g}{args.tag}"
+    knobs = {k: v for k, v in (("cfl", args.cfl), ("c_acc", args.c_acc)) if v is not None}
+    suffix = "".join(f"_{k.replace('_', '')}{v:g}" for k, v in knobs.items())
+    suffix += "_drift" if args.drift else ""
+    tag = f"timesteps_evrard_n{args.n}_t{args.t_end:g}{suffix}{args.tag}"
     results = {}
     path = os.path.join(OUT, tag + ".json")
     if os.path.exists(path):
         with open(path) as f:
             results = json.load(f)
     for mode in args.modes.split(","):
-        setup = build_evrard(n=args.n, t_end=args.t_end, switch="none")
+        setup = build_evrard(n=args.n, t_end=args.t_end, switch="none", **knobs)
         print(f"{mode}: n = {args.n}, t_end = {args.t_end}", flush=True)
-        results[mode] = run_one(setup, mode)
+        results[mode] = run_one(setup, mode, args.drift)
         r = results[mode]
         print(f"{mode}: wall {r['wall_s']:.1f} s, updates {r['particle_updates']}, "
               f"energy error {r['energy_error']:.3e}", flush=True)

@@ -12,8 +12,9 @@ GADGET-2 sec. 4; Saitoh & Makino 2009; Durier & Dalla Vecchia 2012):
                  active = {i : t1_i = T'}; predicted v~_j = v_j + a_j (T' - (t0_j + t1_j)/2) tick
                  for every j (the full-step value for active ones, a prediction for the rest);
                  rates of the active particles only; the inactive partners keep the fields
-                 (rho, P, c, h, Omega) of their own last evaluation (GADGET-2 drifts rho and
-                 h with div v; `predict_pressure` takes P, c at the predicted u~_j instead);
+                 (rho, P, c, h, Omega) of their own last evaluation (default), or those
+                 drifted with their div v as GADGET-2 does (`drift_fields`,
+                 drift_partners=True), or P, c at the predicted u~_j (`predict_pressure`);
   closing kick   v_i <- v_i + a_i^new (t1_i - t0_i) tick / 2 for active i;
   new bin        k_i = ceil(log2(B / dt_i^own)) from the particle's own criteria (the terms'
                  `dt_limits`, the same formulas the global step minimises), then
@@ -58,6 +59,7 @@ from jaxsph.density import fields_from_density
 from jaxsph.model import Model
 from jaxsph.neighbours import make_pairs
 from jaxsph.physics.common import within_support
+from jaxsph.physics.switches import velocity_gradients
 from jaxsph.state import Fields, Rates, integrated
 
 LEVELS = 29                 # ticks per output interval: 2^29 (int32 sums stay below 2^31)
@@ -78,6 +80,8 @@ class Carry(NamedTuple):
         particle's last evaluation.
       rates: Rates of each particle's last evaluation.
       fields: Fields of each particle's last evaluation.
+      div_v: [n] each particle's SPH div v at its last evaluation (zeros unless the partners
+        are drifted: `make_interval(drift_partners=True)`).
       t0, t1: [n] int32 ticks of the start and end of each particle's current step.
       k: [n] int32 bins.
       tick: [] tick T.
@@ -87,6 +91,7 @@ class Carry(NamedTuple):
     state: object
     rates: Rates
     fields: Fields
+    div_v: jax.Array
     t0: jax.Array
     t1: jax.Array
     k: jax.Array
@@ -193,7 +198,7 @@ def _where_tree(mask, new, old):
 
 
 def evaluate_active(model: Model, state, nbrs, params, active, fields_old, rates_old,
-                    bins_fn: Callable, *, everyone: bool = False):
+                    bins_fn: Callable, div_old=None, *, everyone: bool = False):
     """Rates of the `active` [n] particles against everybody's (predicted) state.
 
     The smallest capacity class holding the active set is evaluated (`lax.switch`): density
@@ -201,10 +206,12 @@ def evaluate_active(model: Model, state, nbrs, params, active, fields_old, rates
     `fields_old` (their last evaluation). `bins_fn(pairs, near, dt_own, fields)` -> pytree of
     [n] arrays runs inside the class on its pairs (the limiter needs the neighbours).
     everyone=True (static: every particle is active) compiles the full class only.
+    div_old: None, or [n] the held div v: then the active particles' SPH div v (Price 2012
+    eq. 79) is evaluated too and returned with div_old elsewhere (else zeros).
 
     Returns:
       (rates [n] (active: new, others: rates_old), fields (likewise), dt_own [n] (valid for
-      active), bins_fn's output, nbrs (updated), class index [], pairs used []).
+      active), bins_fn's output, nbrs (updated), class index [], pairs used [], div v [n]).
     """
     n = state.n
     radius = model.radius(state)
@@ -229,17 +236,48 @@ def evaluate_active(model: Model, state, nbrs, params, active, fields_old, rates
             dt_own = own_dt(model, state, fields, pairs, params)
             near = within_support(model.kernel, pairs, fields.smoothing_length)
             extra = bins_fn(pairs, near, dt_own, fields)
-            return _where_tree(active, rates, rates_old), fields, dt_own, extra
+            if div_old is None:
+                div = jnp.zeros_like(state.mass)
+            else:
+                div = jnp.where(active, velocity_gradients(model.kernel, state, fields, pairs)[0],
+                                div_old)
+            return _where_tree(active, rates, rates_old), (fields, div), dt_own, extra
 
         return run
 
     if everyone:
         choice = jnp.int32(len(classes) - 1)
-        rates, fields, dt_own, extra = branch(classes[-1])(None)
+        rates, (fields, div), dt_own, extra = branch(classes[-1])(None)
     else:
-        rates, fields, dt_own, extra = jax.lax.switch(choice, [branch(c) for c in classes],
-                                                      None)
-    return rates, fields, dt_own, extra, nbrs, choice, n_pairs
+        rates, (fields, div), dt_own, extra = jax.lax.switch(
+            choice, [branch(c) for c in classes], None)
+    return rates, fields, dt_own, extra, nbrs, choice, n_pairs, div
+
+
+def drift_fields(state, fields, div_v, elapsed, params, variable_h: bool = True) -> Fields:
+    """Fields of particles `elapsed` [n] after their last evaluation, drifted with their
+    velocity divergence as GADGET-2 drifts inactive particles (Springel 2005, sec. 4):
+
+        rho <- rho exp(-div v elapsed)            (continuity, d rho/dt = -rho div v)
+        h   <- h exp(div v elapsed / d)           (variable h: rho h^d held; fixed h: held)
+
+    and P, c the ideal-gas closure (params["eos"]) at the drifted rho and the state's
+    (predicted) u; Omega held. First order exact for the SPH continuity equation (the
+    density sum's time derivative is -rho div v with the grad-h div v of
+    `physics.switches.velocity_gradients`), so the drifted rho misses the fresh sum by
+    O(elapsed^2) where the held rho misses it by O(elapsed).
+
+    Args:
+      state: State at the drift's end (internal_energy: the predicted u).
+      fields: Fields of the last evaluation; div_v [n] its div v; elapsed [n] time since.
+      variable_h: drift h too (False: fixed h, h held).
+    """
+    factor = jnp.exp(-div_v * elapsed)
+    h = fields.smoothing_length
+    if variable_h:
+        h = h * factor ** (-1.0 / state.position.shape[1])
+    return fields_from_density(state.replace(smoothing_length=h), fields.density * factor,
+                               params, omega=fields.omega)
 
 
 def _kick(state, rates, dt, mask):
@@ -271,7 +309,8 @@ def _wake_bins(k_new, active, pairs, near):
 
 
 def make_interval(model: Model, *, limiter: bool = True, k_min: int = 0,
-                  levels: int = LEVELS, predict_pressure: bool = False):
+                  levels: int = LEVELS, predict_pressure: bool = False,
+                  drift_partners: bool = False):
     """(begin, chunk): jit-able functions of one output interval.
 
     begin(state, nbrs, params, t_start, block) -> (Carry, nbrs, info): a full evaluation,
@@ -287,7 +326,10 @@ def make_interval(model: Model, *, limiter: bool = True, k_min: int = 0,
     that shows why they are needed). predict_pressure: the inactive partners' P and c are
     the ideal-gas closure (params["eos"]) of their held rho at their predicted u (False:
     held from their last evaluation, the default: see experiments/results/timesteps.md).
+    drift_partners: the inactive partners' rho and h drifted with their last div v and P, c
+    at the drifted rho and predicted u~ (GADGET-2); one more pair sum (div v) per evaluation.
     """
+    variable_h = model.radius_fn is not None      # the h solve's Model (scenes.common)
     shift = jax.vmap(model.shift_fn)
     total = 1 << levels
 
@@ -318,20 +360,21 @@ def make_interval(model: Model, *, limiter: bool = True, k_min: int = 0,
         dummy_r = Rates(jnp.zeros_like(state.velocity), jnp.zeros_like(state.internal_energy),
                         {k: jnp.zeros_like(v) for k, v in state.extra.items()})
         state = state.replace(time=t_start)
-        rates, fields, _, (k, _, tripped), nbrs, choice, _ = evaluate_active(
+        rates, fields, _, (k, _, tripped), nbrs, choice, _, div = evaluate_active(
             model, state, nbrs, params, everyone, dummy_f, dummy_r,
-            bins_for(everyone, zeros_k, jnp.int32(0), block, None), everyone=True)
+            bins_for(everyone, zeros_k, jnp.int32(0), block, None),
+            jnp.zeros_like(state.mass) if drift_partners else None, everyone=True)
         t0 = jnp.zeros((n,), jnp.int32)
         t1 = span(k, levels)
         tick = block / float(total)
         state = _kick(state, rates, 0.5 * (t1 - t0).astype(dtype) * tick, everyone)
         state = state.replace(smoothing_length=fields.smoothing_length)
-        carry = Carry(state, rates, fields, t0, t1, k, jnp.int32(0), t_start, block)
+        carry = Carry(state, rates, fields, div, t0, t1, k, jnp.int32(0), t_start, block)
         return carry, nbrs, {"updates": jnp.int32(n), "tripped": tripped,
                              "bins": jnp.bincount(k, length=levels + 1).astype(jnp.int32)}
 
     def substep(carry, nbrs, params):
-        state, rates_old, fields_old, t0, t1, k, t_now, t_start, block = carry
+        state, rates_old, fields_old, div_old, t0, t1, k, t_now, t_start, block = carry
         dtype = state.position.dtype
         tick = block / float(total)
         n = state.n
@@ -344,15 +387,24 @@ def make_interval(model: Model, *, limiter: bool = True, k_min: int = 0,
         predicted = _kick(state, rates_old, lag, jnp.ones((n,), bool)).replace(
             time=t_start + t_next.astype(dtype) * tick)
         partner_fields = fields_old
-        if predict_pressure and "eos" in params:
+        if drift_partners:
+            # The inactive partners drifted from their last evaluation (at t0_j).
+            partner_fields = drift_fields(predicted, fields_old, div_old,
+                                          (t_next - t0).astype(dtype) * tick, params,
+                                          variable_h)
+            predicted = predicted.replace(smoothing_length=jnp.where(
+                active, fields_old.smoothing_length, partner_fields.smoothing_length))
+        elif predict_pressure and "eos" in params:
             # P_j, c_j of the inactive partners at their predicted u~_j (rho_j, h_j, Omega_j
             # held from their last evaluation): the ideal-gas closure of jaxsph.density.
             partner_fields = fields_from_density(
                 predicted.replace(smoothing_length=fields_old.smoothing_length),
                 fields_old.density, params, omega=fields_old.omega)
-        rates, fields, _, (k_new, wake, tripped), nbrs, choice, n_pairs = evaluate_active(
+        rates, fields, _, (k_new, wake, tripped), nbrs, choice, n_pairs, div = evaluate_active(
             model, predicted, nbrs, params, active, partner_fields, rates_old,
-            bins_for(active, k, t_next, block, None))
+            bins_for(active, k, t_next, block, None), div_old if drift_partners else None)
+        # The carry keeps each inactive particle's own last evaluation, not its prediction.
+        fields = _where_tree(active, fields, fields_old)
         half_old = 0.5 * (t1 - t0).astype(dtype) * tick
         # Closing kick of the active ones (their half-step values are in `state`).
         closed = _kick(state, rates, half_old, active)
@@ -377,7 +429,7 @@ def make_interval(model: Model, *, limiter: bool = True, k_min: int = 0,
         opened = opened.replace(smoothing_length=jnp.where(active, fields.smoothing_length,
                                                            state.smoothing_length),
                                 time=t_start + t_next.astype(dtype) * tick)
-        new = Carry(opened, rates, fields, t0_new, t1_fin, k_fin, t_next, t_start, block)
+        new = Carry(opened, rates, fields, div, t0_new, t1_fin, k_fin, t_next, t_start, block)
         info = {"updates": jnp.sum(active.astype(jnp.int32)).astype(jnp.int32), "global_updates": g.astype(jnp.float32),
                 "tripped": tripped, "choice": choice.astype(jnp.int32),
                 "bins": jnp.bincount(k_fin, length=levels + 1).astype(jnp.int32)}
@@ -445,12 +497,13 @@ def run_individual(model: Model, state, params, *, output_times: Sequence[float]
                    max_reallocations: int = 20, max_steps: int = 10_000_000,
                    start_step: int = 0, start_output_index: int = 0,
                    start_reallocations: int = 0, reallocate_at_outputs: bool = True,
-                   config: dict | None = None, **_ignored):
+                   config: dict | None = None, drift_partners: bool = False, **_ignored):
     """`simulate.run` with individual time steps (see the module docstring).
 
     Args as `simulate.run`, plus:
       dt_max: longest step allowed (None: the output interval).
       limiter: the Saitoh & Makino limiter and wake-up (default True).
+      drift_partners: drift the inactive partners' rho and h with div v (`make_interval`).
       config: the scene's config, checked by `check_model`.
       reallocate_at_outputs: as in `simulate.run` (a fresh list per interval makes a restart
         from any output bit for bit; False keeps the list, and the compiled interval, unless
@@ -481,7 +534,8 @@ def run_individual(model: Model, state, params, *, output_times: Sequence[float]
         block = t_target - t_prev
         k_min = 0 if dt_max is None else max(0, math.ceil(math.log2(block / dt_max) - 1e-12))
         if k_min not in compiled:
-            begin, chunk = make_interval(model, limiter=limiter, k_min=k_min)
+            begin, chunk = make_interval(model, limiter=limiter, k_min=k_min,
+                                         drift_partners=drift_partners)
             compiled[k_min] = (jax.jit(begin), jax.jit(chunk, static_argnums=3))
         begin, chunk = compiled[k_min]
         retries = 0

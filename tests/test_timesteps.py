@@ -215,3 +215,46 @@ def test_cli_individual_summary_and_restart_bit_for_bit(tmp_path):
     assert float(a.time) == 0.06
     for name in ("position", "velocity", "internal_energy", "smoothing_length"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+@pytest.mark.parametrize("smoothing", ["variable", "fixed"])
+def test_drifted_partner_density_misses_the_fresh_sum_at_second_order(smoothing):
+    """An inactive partner's fields `elapsed` after its evaluation: held, they miss the fresh
+    density sum at the moved positions by O(elapsed); drifted with div v (`drift_fields`,
+    GADGET-2) by O(elapsed^2), because the SPH density's time derivative is -rho div v.
+    1D periodic lattice, v = 0.2 sin(2 pi x), u = 1, positions moved with v (no forces)."""
+    from jaxsph.neighbours import make_pairs
+    from jaxsph.physics.switches import velocity_gradients
+
+    cfg = {p.name: p.default for p in hydro_parameters(gamma=5.0 / 3.0)}
+    cfg.update(eta=1.2, switch="none", smoothing=smoothing)
+    n = 64
+    x = (np.arange(n) + 0.5) / n - 0.5
+    v = 0.2 * np.sin(2 * np.pi * x)
+    state = make_state(x, v, np.full(n, 1.0 / n), np.ones(n), np.full(n, 1.2 / n))
+    model = hydro_model(cfg, Box(lower=(-0.5,), upper=(0.5,), periodic=True))
+    params = hydro_params(cfg)
+    fields_fn = simulate.make_fields(model)
+    nbrs = model.allocate(state)
+    fields, _ = fields_fn(state, nbrs, params)
+    state = state.replace(smoothing_length=fields.smoothing_length)
+    div = velocity_gradients(model.kernel, state, fields,
+                             make_pairs(state.position, nbrs, model.displacement_fn))[0]
+    held, drifted = [], []
+    for dt in (0.01, 0.005):
+        moved = state.replace(position=state.position + dt * state.velocity)
+        fresh, _ = fields_fn(moved, nbrs, params)
+        pred = timesteps.drift_fields(moved, fields, div, jnp.full(n, dt), params,
+                                      variable_h=smoothing == "variable")
+        held.append(float(jnp.max(jnp.abs(fields.density - fresh.density))))
+        drifted.append(float(jnp.max(jnp.abs(pred.density - fresh.density))))
+        if smoothing == "variable":       # h follows rho h^d = const like the solved h
+            assert float(jnp.max(jnp.abs(pred.smoothing_length / fresh.smoothing_length
+                                         - 1))) < 0.1 * float(jnp.max(jnp.abs(
+                                             fields.smoothing_length / fresh.smoothing_length
+                                             - 1)))
+        else:
+            assert jnp.array_equal(pred.smoothing_length, fields.smoothing_length)
+    assert held[0] / held[1] == pytest.approx(2.0, rel=0.1)          # first order
+    assert drifted[0] / drifted[1] > 3.5                              # second order
+    assert drifted[0] < 0.05 * held[0]
