@@ -17,6 +17,7 @@ step's residuals stored).
 
   python experiments/grad_cost.py            # n = 260, 390, 520
   python experiments/grad_cost.py --fd-check # adds autodiff vs central differences
+  python experiments/grad_cost.py --resolution 400 --steps 800   # a larger tube
 Writes experiments/results/grad_cost.{json,md}.
 """
 
@@ -36,7 +37,7 @@ LAYOUTS = {"auto": dict(checkpoint_every=None, remat_steps=True),
            "none": dict(checkpoint_every=0, remat_steps=False)}
 
 
-def _setup():
+def _setup(resolution: int = 100):
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -44,19 +45,19 @@ def _setup():
     from jaxsph.scenes import build
     from jaxsph.simulate import run
 
-    setup = build("sod", resolution=100)
+    setup = build("sod", resolution=resolution)
     probe = run(setup.model, setup.state, setup.params, output_times=[0.2])
     nbrs = allocate_neighbours(setup.model, setup.state, states=[probe.final_state])
     return setup, nbrs, int(probe.steps)
 
 
-def measure(n_steps: int, layout: str) -> dict:
+def measure(n_steps: int, layout: str, resolution: int = 100) -> dict:
     """One (n, layout), in this process (called in a fresh subprocess)."""
     import jax
 
     from jaxsph.differentiable import check_rollout, profile_loss
 
-    setup, nbrs, adaptive = _setup()
+    setup, nbrs, adaptive = _setup(resolution)
     loss = profile_loss(setup, n_steps=n_steps, nbrs=nbrs, **LAYOUTS[layout])
 
     def compile_(fn):
@@ -68,7 +69,8 @@ def measure(n_steps: int, layout: str) -> dict:
         return compiled, time.perf_counter() - t0, plan
 
     grad, grad_compile, grad_plan = compile_(jax.value_and_grad(loss, has_aux=True))
-    row = dict(n_steps=n_steps, layout=layout, n_particles=int(setup.state.n),
+    row = dict(n_steps=n_steps, layout=layout, resolution=resolution,
+               n_particles=int(setup.state.n),
                adaptive_steps=adaptive, checkpoint_every=loss.rollout_fn.checkpoint_every,
                grad_compile_s=grad_compile, grad_xla_bytes=grad_plan)
     if layout == "none":
@@ -150,7 +152,8 @@ def _mib(x):
 def _table(rows, fd) -> str:
     first = rows[0]
     lines = ["# Gradient cost of the default scene: value_and_grad vs forward", "",
-             f"`build(\"sod\", resolution=100)`: {first['n_particles']} particles, variable h, "
+             f"`build(\"sod\", resolution={first.get('resolution', 100)})`: "
+             f"{first['n_particles']} particles, variable h, "
              "Cullen & Dehnen switch, sorted_1d search, L2 profile loss at t = 0.2 (the "
              f"adaptive run takes {first['adaptive_steps']} steps). CPU, "
              f"{len(os.sched_getaffinity(0))} core of a 2-core machine shared with other "
@@ -186,26 +189,32 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", default="260,390,520")
     parser.add_argument("--fd-check", action="store_true")
+    parser.add_argument("--resolution", type=int, default=100,
+                        help="Sod particles per unit length (100: the issue's; other values "
+                             "write grad_cost_r<R>.{json,md}, default layout rows only)")
     parser.add_argument("--one", nargs=2, metavar=("N", "LAYOUT"), help=argparse.SUPPRESS)
     parser.add_argument("--fd", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.one:
-        print(json.dumps(measure(int(args.one[0]), args.one[1])))
+        print(json.dumps(measure(int(args.one[0]), args.one[1], args.resolution)))
         return
     if args.fd:
         print(json.dumps(fd_check()))
         return
     steps = [int(s) for s in args.steps.split(",")]
-    configs = [(n, "auto") for n in steps] + [(260, "steps"), (260, "none")]
+    configs = [(n, "auto") for n in steps]
+    if args.resolution == 100:
+        configs += [(260, "steps"), (260, "none")]
     rows = []
     for n, layout in configs:
-        row = _subprocess(["--one", str(n), layout])
+        row = _subprocess(["--one", str(n), layout, "--resolution", str(args.resolution)])
         print(json.dumps(row), flush=True)
         rows.append(row)
-    fd = _subprocess(["--fd"]) if args.fd_check else None
+    fd = _subprocess(["--fd"]) if args.fd_check and args.resolution == 100 else None
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "grad_cost.json").write_text(json.dumps({"rows": rows, "fd_check": fd}, indent=2))
-    (RESULTS / "grad_cost.md").write_text(_table(rows, fd))
+    stem = "grad_cost" if args.resolution == 100 else f"grad_cost_r{args.resolution}"
+    (RESULTS / f"{stem}.json").write_text(json.dumps({"rows": rows, "fd_check": fd}, indent=2))
+    (RESULTS / f"{stem}.md").write_text(_table(rows, fd))
     print(_table(rows, fd))
 
 

@@ -122,8 +122,8 @@ def make_rollout(model: Model, *, n_steps: int, t_end, checkpoint_every: int | N
       remat_steps: also `jax.checkpoint` every single step (default), so that while a
         chunk is differentiated only one step's residuals are live: one more forward
         pass, but no per-step residual stacks (writing and reading those, ~10 MB per
-        step for 1D Sod at 400/unit, cost more than recomputing: value_and_grad / forward
-        fell from 10.7x to 4.6x at 130 steps, experiments/results/grad_cost.md).
+        step for 1D Sod at 400/unit, cost more than recomputing; the ratios are in
+        experiments/results/grad_cost.md).
       dt_gradient: differentiate the step sizes (default): dt_k = min(dt_max_k,
         remaining / steps_left) depends on the state and on params (the Courant number
         C_CFL, and alpha, beta through the viscous signal speed), and the derivative is
