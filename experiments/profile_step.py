@@ -10,8 +10,13 @@ rebuild when the list is stale) and the integrator. Times are the profiler's per
 durations summed over the chunk, shown as fractions (the trace itself slows the run; the
 untraced chunk's CPU time is printed for scale).
 
+GRAVITY: the direct softened sum (`physics.gravity.accelerations`), wherever a term calls it.
+Case `evrard-scene`: the Evrard scene itself (`build_evrard(n)`: switch none, alpha = 1,
+direct gravity, tree search) run to `--t-start` first, then profiled from there.
+
 Usage: taskset -c 1 python experiments/profile_step.py [--case lattice] [--n 4096] [--steps 8]
-Writes experiments/results/profile_step_<case>.{json,md}.
+       [--t-start 0.8]   (evrard-scene only)
+Writes experiments/results/profile_step_<case>.{json,md} (evrard-scene: ..._t<T>).
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-STAGES = ("SELECT", "MAKEPAIRS", "FIELDS", "RATES", "MAXDT")
+STAGES = ("SELECT", "MAKEPAIRS", "FIELDS", "RATES", "MAXDT", "GRAVITY")
 
 
 def scoped(name, fn):
@@ -49,6 +54,7 @@ def main():
     ap.add_argument("--case", default="lattice")
     ap.add_argument("--n", type=int, default=4096)
     ap.add_argument("--steps", type=int, default=8)
+    ap.add_argument("--t-start", type=float, default=0.8)
     args = ap.parse_args()
     import jax
     jax.config.update("jax_enable_x64", True)
@@ -59,10 +65,21 @@ def main():
 
     from jaxsph import model as model_module
     from jaxsph import state as state_module
+    from jaxsph.physics import gravity as gravity_module
     from jaxsph.simulate import make_chunk
 
-    model, state, params = make_case(args.case, args.n, "float64")
-    state = settled(model, state, params)
+    gravity_module.accelerations = scoped("GRAVITY", gravity_module.accelerations)
+    if args.case == "evrard-scene":
+        from jaxsph.scenes.evrard import build_evrard
+        from jaxsph.simulate import run
+
+        setup = build_evrard(n=args.n)
+        model, params = setup.model, setup.params
+        state = run(model, setup.state, params, output_times=[args.t_start],
+                    max_reallocations=400).final_state
+    else:
+        model, state, params = make_case(args.case, args.n, "float64")
+        state = settled(model, state, params)
     model_module.make_pairs = scoped("MAKEPAIRS", model_module.make_pairs)
     state_module.Pairs.select = scoped("SELECT", state_module.Pairs.select)
     term = model.term._replace(rates=scoped("RATES", model.term.rates),
@@ -113,12 +130,15 @@ def main():
     row = dict(case=args.case, n=state.n, steps=steps,
                untraced_cpu_us_per_particle_step=cpu * 1e6 / max(steps, 1) / state.n,
                fresh_list=traced(out[1]), stale_list=traced(invalidate(out[1])))
-    base = os.path.join(HERE, "results", f"profile_step_{args.case}")
+    tag = args.case + (f"_t{args.t_start:g}" if args.case == "evrard-scene" else "")
+    base = os.path.join(HERE, "results", f"profile_step_{tag}")
     with open(base + ".json", "w") as f:
         json.dump(row, f, indent=1)
     lines = [f"# Where the default step's time goes: {args.case}, {state.n} particles "
              "(experiments/profile_step.py)", "",
-             f"One chunk of {steps} RK2 steps (float64, default physics), the JAX profiler's "
+             f"One chunk of {steps} RK2 steps (float64, "
+             + ("the Evrard scene from t = " f"{args.t_start:g}" if args.case == "evrard-scene"
+                else "default physics") + "), the JAX profiler's "
              f"per-thunk times summed by stage (control-flow thunks left out: their bodies "
              f"are counted); untraced: {row['untraced_cpu_us_per_particle_step']:.1f} us CPU "
              "per particle per step. 'fresh list': the chunk starts from a valid neighbour "
