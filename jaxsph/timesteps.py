@@ -403,8 +403,9 @@ def make_interval(model: Model, *, limiter: bool = True, k_min: int = 0,
         rates, fields, _, (k_new, wake, tripped), nbrs, choice, n_pairs, div = evaluate_active(
             model, predicted, nbrs, params, active, partner_fields, rates_old,
             bins_for(active, k, t_next, block, None), div_old if drift_partners else None)
-        # The carry keeps each inactive particle's own last evaluation, not its prediction.
-        fields = _where_tree(active, fields, fields_old)
+        if partner_fields is not fields_old:
+            # The carry keeps each inactive particle's own last evaluation, not its prediction.
+            fields = _where_tree(active, fields, fields_old)
         half_old = 0.5 * (t1 - t0).astype(dtype) * tick
         # Closing kick of the active ones (their half-step values are in `state`).
         closed = _kick(state, rates, half_old, active)
