@@ -14,15 +14,21 @@ gradients) are complete, so each device runs the model's own `gas_stage` and ter
 owned + halo rows (`Model.evaluate`'s path, with padding rows masked) and keeps the owned
 rows' rates. dt is the minimum over the owned rows of the terms' `dt_limits`, `pmin`-ed.
 
+Long-range terms (Term.long_range: self-gravity by direct summation) are not reached by a
+halo: each device all-gathers every device's owned positions and masses (padding rows
+massless) and sums them at its own rows only, so the O(N^2) work is split N / n_dev
+targets per device, with n_dev * owned * (dim + 1) numbers gathered per evaluation.
+
 The device-local neighbour lists are the model's search at static capacities, the same on
 every device (host allocation, `previous` chain); a list whose rows changed identity (the
 halo changed) is rebuilt (`neighbours.base.invalidate`).
 
 Supported: gas-only states, global time steps, the hydro terms with viscosity switches
-none / balsara / morris-monaghan, searches sorted_1d / tree / all_pairs, periodic or free
-boxes. Refused (`check_supported`): gravity and collisionless particles, individual time
-steps, operators (cooling, star formation), the Cullen-Dehnen switch (it reads every listed
-candidate, which depends on where a list was rebuilt), frozen boundaries, cell lists.
+none / balsara / morris-monaghan, direct-sum self-gravity, searches sorted_1d / tree /
+all_pairs, periodic or free boxes. Refused (`check_supported`): collisionless particles,
+tree gravity, individual time steps, operators (cooling, star formation), the
+Cullen-Dehnen switch (it reads every listed candidate, which depends on where a list was
+rebuilt), frozen boundaries, cell lists.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ from jaxsph.arrays import norm2
 from jaxsph.model import Model, _subset_counts_impl, gas_stage, padded_h
 from jaxsph.neighbours.base import NeighbourList, invalidate
 from jaxsph.neighbours.tree import morton_code
+from jaxsph.physics.term import ALL, compose
 from jaxsph.state import Fields, Rates, State
 
 AXIS = "devices"
@@ -74,12 +81,20 @@ def check_supported(model: Model, state, *, params=None, config: dict | None = N
     """ValueError, before anything compiles, for what a sharded run does not support yet
     (see the module docstring), saying what is supported."""
     supported = ("supported: gas-only scenes with global time steps, the hydro terms with "
-                 "switch none / balsara / morris-monaghan, neighbours sorted_1d / tree / "
-                 "all_pairs, periodic or free boxes")
+                 "switch none / balsara / morris-monaghan, self-gravity by direct summation "
+                 "(gravity=direct), neighbours sorted_1d / tree / all_pairs, periodic or "
+                 "free boxes")
     problems = []
     config = config or {}
-    if state.counts is not None or "gravity" in (params or {}):
-        problems.append("gravity / collisionless particles")
+    if state.counts is not None:
+        problems.append("collisionless particles (dark matter, stars)")
+    if config.get("gravity") == "tree":
+        problems.append("tree gravity (gravity=tree; gravity=direct is sharded)")
+    else:
+        problems += [f"the term {t.name} acting on every particle without a direct sum "
+                     "(Term.long_range; e.g. gravity=tree)"
+                     for t in (model.term.parts or (model.term,))
+                     if t.particles == ALL and t.long_range is None and t.operator is None]
     if config.get("timesteps", "global") != "global":
         problems.append("individual time steps (timesteps=individual)")
     if config.get("switch") in ("cullen-dehnen", "cullen-dehnen-full"):
@@ -300,9 +315,31 @@ def _pad_fields(fields: Fields, real):
                   omega=jnp.where(real, fields.omega, one))
 
 
+def split_terms(term):
+    """(short, long): the composition of `term`'s parts without a long-range sum (they need
+    only the halo) and the parts with one (Term.long_range: every particle's sources)."""
+    parts = term.parts or (term,)
+    long = tuple(t for t in parts if t.long_range is not None)
+    if not long:
+        return term, ()
+    return compose(*[t for t in parts if t.long_range is None]), long
+
+
+def gathered_sources(own: State, real):
+    """Per device: every device's owned rows [n_dev * owned] (all_gather), padding rows
+    with mass 0, as a State of sources for Term.long_range (position and mass only)."""
+    position = jax.lax.all_gather(own.position, AXIS, tiled=True)
+    mass = jax.lax.all_gather(jnp.where(real, own.mass, 0.0), AXIS, tiled=True)
+    zero = jnp.zeros_like(mass)
+    return own.replace(position=position, velocity=jnp.zeros_like(position), mass=mass,
+                       internal_energy=zero, smoothing_length=zero, extra={})
+
+
 def evaluate_device(model: Model, n_dev: int, own: State, dl: DeviceList, params):
     """Per device: (Rates [owned], Fields [owned], dt_max [] over all devices, DeviceList),
-    the model's evaluation of the owned rows (module docstring)."""
+    the model's evaluation of the owned rows (module docstring). Long-range parts
+    (Term.long_range: direct-sum gravity) sum over every device's particles, gathered, at
+    the owned rows only; the other parts run on the owned + halo rows."""
     owned = own.n
     local, local_ids, halo_over, counts = exchange(model, n_dev, dl.halo, own, dl.ids)
     real = local_ids >= 0
@@ -311,8 +348,9 @@ def evaluate_device(model: Model, n_dev: int, own: State, dl: DeviceList, params
     nbrs = jax.lax.cond(changed, invalidate, lambda nb: nb, nbrs)
     fields, force, nbrs = gas_stage(model, local, nbrs, params, real=real)
     term_state = padded_h(local, real)
-    rates = model.term.rates(term_state, fields, force, params)
-    limits = model.term.dt_limits(term_state, fields, force, params) or {}
+    short, long = split_terms(model.term)
+    rates = short.rates(term_state, fields, force, params)
+    limits = short.dt_limits(term_state, fields, force, params) or {}
     blind = [k for k in limits if k.startswith("term ")]
     if blind:
         raise ValueError(f"a run on several devices needs per-particle dt_limits from every "
@@ -321,15 +359,22 @@ def evaluate_device(model: Model, n_dev: int, own: State, dl: DeviceList, params
     dt_own = jnp.asarray(jnp.inf, own.time.dtype)
     for value in limits.values():
         dt_own = jnp.minimum(dt_own, jnp.min(jnp.where(own_real, value[:owned], jnp.inf)))
-    dt_max = jax.lax.pmin(dt_own, AXIS)
-    overflow = jax.lax.pmax((nbrs.did_overflow | halo_over).astype(jnp.int32), AXIS) > 0
-    nbrs = nbrs.replace(did_overflow=nbrs.did_overflow | overflow)
 
     def owned_rows(x):
         v = x[:owned]
         return jnp.where(own_real.reshape((-1,) + (1,) * (v.ndim - 1)), v, 0.0)
 
     rates = jax.tree_util.tree_map(owned_rows, rates)
+    if long:
+        sources = gathered_sources(own, own_real)
+        for term in long:
+            extra, far = term.long_range(own, sources, params)
+            rates = rates + jax.tree_util.tree_map(owned_rows, extra)
+            for value in far.values():
+                dt_own = jnp.minimum(dt_own, jnp.min(jnp.where(own_real, value, jnp.inf)))
+    dt_max = jax.lax.pmin(dt_own, AXIS)
+    overflow = jax.lax.pmax((nbrs.did_overflow | halo_over).astype(jnp.int32), AXIS) > 0
+    nbrs = nbrs.replace(did_overflow=nbrs.did_overflow | overflow)
     fields = _pad_fields(jax.tree_util.tree_map(lambda x: x[:owned], fields), own_real)
     dl = dl.replace(nbrs=nbrs, ref_ids=local_ids, did_overflow=dl.did_overflow | overflow,
                     halo_count=counts)

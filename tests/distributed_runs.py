@@ -43,10 +43,15 @@ def main(argv=None):
     times = setup.output_times[:args.outputs] if args.outputs else setup.output_times
 
     def energy(state):
+        """Thermal + kinetic (+ potential for a scene with gravity, the direct sum)."""
         m = np.asarray(state.mass, np.float64)
         v = np.asarray(state.velocity, np.float64)
-        return float(np.sum(m * (np.asarray(state.internal_energy, np.float64)
-                                 + 0.5 * np.sum(v * v, axis=1))))
+        total = float(np.sum(m * (np.asarray(state.internal_energy, np.float64)
+                                  + 0.5 * np.sum(v * v, axis=1))))
+        if "gravity" in setup.params:
+            from jaxsph.physics.gravity import potential_energy
+            total += float(potential_energy(state, setup.params))
+        return total
 
     if args.fields_only:       # one rate evaluation: fields and dt_max, no time loop
         model, state, params = setup.model, setup.state, setup.params

@@ -97,6 +97,16 @@ def test_sedov_3d_on_four_and_eight_devices():
     _check(_runs("sedov", [1, 4, 8], "n=8", "outputs=2", "radius=0.2"))
 
 
+@pytest.mark.slow
+def test_evrard_on_four_and_eight_devices():
+    """Evrard (512 particles, self-gravity by direct summation: each device sums over every
+    device's particles, gathered, at its own rows; tree neighbour search) to t = 0.3 on 1,
+    4 and 8 devices: the fields at t = 0.1 equal the single-device run's to
+    FIRST_OUTPUT_BOUND (measured: <= 3e-16) and the total energy (potential included) at
+    t = 0.3 to 1e-6."""
+    _check(_runs("evrard", [1, 4, 8], "n=512", outputs=3))
+
+
 def test_decomposition_is_contiguous_balanced_and_flags_overflow():
     """Morton segments: every ID once, segment sizes differ by at most 1, each segment a
     contiguous run of the curve; a slab smaller than a segment is flagged."""
@@ -161,7 +171,7 @@ def test_devices_argument_and_unsupported_physics_are_refused():
     for name, sets, words in (("sod", {}, "cullen-dehnen"),
                               ("sod", {"timesteps": "individual", "switch": "none"},
                                "individual time steps"),
-                              ("evrard", {}, "gravity")):
+                              ("evrard", {"gravity": "tree"}, "tree gravity")):
         scene = get_scene(name)
         config = scene.resolve(sets)
         setup = scene.builder(config)
@@ -175,8 +185,8 @@ def test_cli_devices_refused_before_running(tmp_path):
     env = {**os.environ, "PYTHONPATH": ROOT,
            "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     out = subprocess.run([sys.executable, "-m", "jaxsph.cli", "run", "evrard", "--devices", "2",
-                          "--out", str(tmp_path / "run")], capture_output=True, text=True,
-                         env=env, timeout=300)
+                          "--set", "gravity=tree", "--out", str(tmp_path / "run")],
+                         capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 2
-    assert "does not support gravity" in out.stderr and "supported:" in out.stderr
+    assert "does not support tree gravity" in out.stderr and "supported:" in out.stderr
     assert not (tmp_path / "run" / "summary.json").exists()

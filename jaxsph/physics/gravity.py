@@ -231,16 +231,23 @@ def gravity(*, tile: int = DEFAULT_TILE) -> Term:
     if not isinstance(tile, int) or isinstance(tile, bool) or tile < 1:
         raise ValueError(f"gravity tile must be a positive int, got {tile!r}")
 
-    def _acc(state, params):
+    def long_range(targets, sources, params):
+        """(Rates, dt limits) at `targets` from every particle of `sources` (Term contract)."""
         grav = params["gravity"]
-        return accelerations(state.position, state.mass, grav["G"],
-                             particle_softening(state, params), tile)
+        eps_t, eps_s = (particle_softening(s, params) for s in (targets, sources))
+        if jnp.ndim(eps_s):        # per particle: pairs take max(eps_i, eps_j)
+            softening = (jnp.broadcast_to(eps_t, (targets.n,)), eps_s)
+        else:
+            softening = eps_s
+        acc, _ = field(targets.position, sources.position, sources.mass, G=grav["G"],
+                       softening=softening, tile=tile, potential=False)
+        rates = Rates(acc, jnp.zeros_like(targets.internal_energy), {})
+        return rates, acceleration_limits(acc, params, eps_t)
 
     def rates(state, fields, pairs, params):
-        return Rates(_acc(state, params), jnp.zeros_like(state.internal_energy), {})
+        return long_range(state, state, params)[0]
 
     def dt_limits(state, fields, pairs, params):
-        return acceleration_limits(_acc(state, params), params,
-                                   particle_softening(state, params))
+        return long_range(state, state, params)[1]
 
-    return limited_term("gravity", rates, dt_limits, particles=ALL)
+    return limited_term("gravity", rates, dt_limits, particles=ALL, long_range=long_range)

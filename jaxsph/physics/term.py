@@ -17,6 +17,15 @@ operator(state, fields, params, dt) -> state, or None: a process integrated on i
     half a step before and half after the hydro step (integrate.py). `fields` carries the
     density of the state it is applied to. A scene without operators compiles as before.
 
+long_range(targets, sources, params) -> (Rates [n_t], {criterion: [n_t]}), or None: a
+    long-range term (direct-sum gravity) whose rates and dt limits at `targets` (a State) are
+    sums over every particle of `sources` (a State; the targets are among them). Its
+    `rates` / `dt_limits` are long_range(state, state, params); a run on several devices
+    (jaxsph.distributed) calls it with a device's own rows as targets and every device's
+    particles gathered as sources, since a halo of neighbours does not reach far enough.
+parts: the terms a composition was made of (flattened; () for a single term), so a run can
+    re-compose a subset (jaxsph.distributed: the short-range parts on the local rows).
+
 particles: "gas" (default) or "all". A State with collisionless blocks (State.counts)
     shows a "gas" term only its gas block (state.gas_view, the Fields' gas rows; its rates
     and dt limits padded with zeros / inf for the other rows, its operator applied to the
@@ -48,6 +57,8 @@ class Term(NamedTuple):
     extra_init: Optional[dict] = None
     energy: Optional[Callable] = None
     particles: str = GAS
+    long_range: Optional[Callable] = None
+    parts: tuple = ()
 
 
 def limited_term(name: str, rates: Callable, dt_limits: Callable, **fields) -> Term:
@@ -155,5 +166,6 @@ def compose(*terms: Term) -> Term:
         return total
 
     particles = ALL if any(t.particles == ALL for t in terms) else GAS
+    parts = tuple(p for t in terms for p in (t.parts or (t,)))
     return Term("+".join(names), rates, max_dt, dt_limits, operator if operators else None,
-                extra_init or None, energy if energy_terms else None, particles)
+                extra_init or None, energy if energy_terms else None, particles, parts=parts)
