@@ -1,5 +1,5 @@
 """Command line: `jaxsph list [-v]`, `jaxsph run SCENE [--set key=value ...] [--out DIR]
-[--restart SNAPSHOT] [--devices N|all]`, `jaxsph plot SNAPSHOT ...`, `jaxsph tune`, `jaxsph --version`.
+[--restart SNAPSHOT] [--devices N|all] [--files-per-snapshot N|per-device]`, `jaxsph plot SNAPSHOT ...`, `jaxsph tune`, `jaxsph --version`.
 
 `run` writes into its folder: snapshots (SWIFT layout, yt and swiftsimio open them),
 `initial.hdf5` (t = 0), `summary.json` (steps, wall/CPU time, compilations, memory),
@@ -95,6 +95,7 @@ def cmd_run(args) -> int:
     scene = get_scene(args.scene)
     overrides = _parse_sets(args.set)
     devices = _devices(args.devices)
+    files = restart.files_per_snapshot(args.files_per_snapshot, 1)     # the value's form
     # Before anything compiles: JAX decides once per process whether the cache is used.
     cache = None if args.no_compile_cache else enable_compile_cache()
     if args.restart:
@@ -120,10 +121,15 @@ def cmd_run(args) -> int:
                                     config=setup.config)
         if plan is None:
             plan = restart.fresh(setup)
+    files = restart.files_per_snapshot(args.files_per_snapshot, devices)
+    if plan is not None:
+        from jaxsph import snapshot_sets
+
+        snapshot_sets.check_files(files, int(plan.state.n))
     make_plan = (lambda: plan) if plan is not None else (
         lambda: restart.fresh(scene.builder(config)))
     runner.run_plan(make_plan, out, restart_from=args.restart, plot=not args.no_plot,
-                    progress=args.progress, cache=cache, devices=devices)
+                    progress=args.progress, cache=cache, devices=devices, files=files)
     return 0
 
 
@@ -215,11 +221,18 @@ def build_parser() -> argparse.ArgumentParser:
                             "energies.csv, its figures)")
     p_run.add_argument("--restart", metavar="SNAPSHOT",
                        help="continue the run that wrote SNAPSHOT (any snapshot_NNN.hdf5 or "
-                            "initial.hdf5), bit for bit; writes into its folder unless --out")
+                            "initial.hdf5; for a multi-file snapshot any of its files or its "
+                            "base name snapshot_NNN), bit for bit; on any --devices; writes "
+                            "into its folder unless --out")
     p_run.add_argument("--devices", default="1", metavar="N",
                        help="run on N devices (an int, or 'all': every local device) with "
                             "jax.sharding / shard_map (jaxsph.distributed); default 1. On CPU "
                             "set XLA_FLAGS=--xla_force_host_platform_device_count=N first")
+    p_run.add_argument("--files-per-snapshot", default="1", metavar="N",
+                       help="write each snapshot as N files snapshot_NNN.0.hdf5 ... (the "
+                            "GADGET/SWIFT multi-file convention, cut along the Morton curve), "
+                            "or 'per-device': one file per device (the rows each device "
+                            "owns); default 1: one gathered file snapshot_NNN.hdf5")
     p_run.add_argument("--no-plot", action="store_true",
                        help="write no figures (snapshots, summary.json, errors.json only)")
     p_run.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,

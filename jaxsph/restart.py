@@ -6,9 +6,14 @@ and the neighbour re-allocation count (`run_meta`). `resume(snapshot)` rebuilds 
 from that config and returns the state, the remaining output times and the counters for
 `simulate.run`; because `run` re-allocates its neighbour list from every output state
 (deterministic in state and re-allocation count), the continued run repeats the straight
-run bit for bit on the same machine and dtype. `prepare_output_dir` refuses to write into
-a folder that holds another run unless asked to overwrite, and removes stale temporary
-files (`.tmp-*`) that a killed write may have left; readers ignore dot files.
+run bit for bit on the same machine and dtype. A snapshot may be a multi-file set
+(`SnapshotWriter(files=k)`; `--files-per-snapshot per-device`: one file per device): it
+counts as one output (`list_snapshots`) and `resume` takes any of its names; it holds the
+whole state whatever the device count, so a run may continue on other devices (the sharded
+physics equals the single-device one to round-off, docs/distributed.md).
+`prepare_output_dir` refuses to write into a folder that holds another run unless asked to
+overwrite, and removes stale temporary files (`.tmp-*`) that a killed write may have left;
+readers ignore dot files.
 """
 
 from __future__ import annotations
@@ -23,7 +28,8 @@ import numpy as np
 from jaxsph import io
 
 FORMAT = 1
-SNAPSHOT_PATTERN = re.compile(r"^snapshot_(\d+)\.hdf5$")
+# snapshot_003.hdf5 (one file) or snapshot_003.2.hdf5 (file 2 of a multi-file set).
+SNAPSHOT_PATTERN = re.compile(r"^snapshot_(\d+)(?:\.(\d+))?\.hdf5$")
 # The files `jaxsph run` writes beside its snapshots (and `--overwrite` removes), plus
 # `<scene>.png` of every scene.
 RUN_FILES = ("errors.json", "initial.hdf5", "summary.json", "energies.csv", "energies.png",
@@ -35,7 +41,7 @@ def run_files(folder) -> list[str]:
     from jaxsph.scenes import SCENES
 
     names = RUN_FILES + tuple(f"{name}.png" for name in SCENES)
-    return list_snapshots(folder) + [os.path.join(folder, n) for n in names
+    return snapshot_files(folder) + [os.path.join(folder, n) for n in names
                                      if os.path.exists(os.path.join(folder, n))]
 # Parameters that do not change the physics, so a restart may change them.
 RESTART_OVERRIDABLE = ("t_end",)
@@ -43,18 +49,32 @@ META_KEYS = ("scene", "config", "step", "output_index", "reallocations")
 
 
 def snapshot_name(index: int) -> str:
-    """File name of output `index`: snapshot_000.hdf5, ..."""
+    """File name of output `index`: snapshot_000.hdf5, ... (a multi-file snapshot's base
+    name: its files are snapshot_000.0.hdf5, ...)."""
     return f"snapshot_{index:03d}.hdf5"
 
 
-def list_snapshots(folder) -> list[str]:
-    """Paths of the snapshots in `folder`, by output index (dot files are never listed)."""
+def snapshot_files(folder) -> list[str]:
+    """Every snapshot file in `folder` (single files and each file of a set), by output
+    index and file number (dot files are never listed)."""
     found = []
     for name in os.listdir(folder):
         match = SNAPSHOT_PATTERN.match(name)
         if match:
-            found.append((int(match.group(1)), os.path.join(folder, name)))
-    return [path for _, path in sorted(found)]
+            part = -1 if match.group(2) is None else int(match.group(2))
+            found.append((int(match.group(1)), part, os.path.join(folder, name)))
+    return [path for *_, path in sorted(found)]
+
+
+def list_snapshots(folder) -> list[str]:
+    """One path per output in `folder`, by output index: the single file, or for a
+    multi-file snapshot its first file (snapshot_003.0.hdf5; `io.read_snapshot` reads the
+    whole set from it). Dot files are never listed."""
+    first = {}
+    for path in snapshot_files(folder):
+        index = int(SNAPSHOT_PATTERN.match(os.path.basename(path)).group(1))
+        first.setdefault(index, path)       # the single file sorts before a set's files
+    return [first[index] for index in sorted(first)]
 
 
 def stale_temporaries(folder) -> list[str]:
@@ -126,26 +146,51 @@ def run_meta(setup, info: dict, params=None) -> dict:
 @dataclasses.dataclass
 class SnapshotWriter:
     """`simulate.run(..., on_snapshot=SnapshotWriter(out, setup))`: writes
-    `out/snapshot_<index>.hdf5` atomically, with `run_meta` in its `jaxsph` group."""
+    `out/snapshot_<index>.hdf5` atomically, with `run_meta` in its `jaxsph` group; with
+    files = k > 1 the set `out/snapshot_<index>.0.hdf5` ... `.{k-1}.hdf5`
+    (`io.write_snapshot(files=k)`: one file per device of a k-device run)."""
 
     out: str
     setup: object
     params: dict | None = None
     written: list = dataclasses.field(default_factory=list)
+    files: int = 1
+
+    def __post_init__(self):
+        # Before the run compiles: a bad count fails here, not at the first output.
+        from jaxsph import snapshot_sets
+
+        self.files = snapshot_sets.check_files(self.files, int(self.setup.state.n))
 
     def __call__(self, index, state, fields, info):
         path = os.path.join(self.out, snapshot_name(index))
         write_run_snapshot(path, self.setup, state, fields,
-                           run_meta(self.setup, info, self.params))
+                           run_meta(self.setup, info, self.params), files=self.files)
         self.written.append(path)
 
 
-def write_run_snapshot(path, setup, state, fields, meta):
-    """`io.write_snapshot` with the run's box, kernel, units and adiabatic index."""
+def write_run_snapshot(path, setup, state, fields, meta, *, files: int = 1):
+    """`io.write_snapshot` with the run's box, kernel, units and adiabatic index (`files`
+    files: see `io.write_snapshot`)."""
     gamma = setup.params.get("eos", {}).get("gamma") if isinstance(setup.params, dict) else None
     io.write_snapshot(path, state, fields, box=setup.model.box, meta=meta,
                       kernel=setup.model.kernel, units=getattr(setup, "units", None),
-                      gamma=None if gamma is None else float(gamma))
+                      gamma=None if gamma is None else float(gamma), files=files)
+
+
+def files_per_snapshot(value, devices) -> int:
+    """The files per snapshot of `--files-per-snapshot VALUE` on `devices` devices (an int
+    resolved from --devices): an int >= 1, or "per-device" (one file per device)."""
+    if value == "per-device":
+        return int(devices)
+    try:
+        files = int(value)
+    except (TypeError, ValueError):
+        files = 0
+    if files < 1 or isinstance(value, bool):
+        raise ValueError(f"--files-per-snapshot expects an int >= 1 or 'per-device', got "
+                         f"{value!r}")
+    return files
 
 
 @dataclasses.dataclass
@@ -177,7 +222,8 @@ def resume(snapshot, overrides: dict | None = None, *, scene: str | None = None)
     """The Plan that continues the run which wrote `snapshot`.
 
     Args:
-      snapshot: a snapshot written by `jaxsph run` (SnapshotWriter).
+      snapshot: a snapshot written by `jaxsph run` (SnapshotWriter): a single file, or any
+        file, the virtual file or the base name of a multi-file snapshot.
       overrides: parameter changes; only `RESTART_OVERRIDABLE` ones (t_end) are allowed,
         the physics must stay the run's.
       scene: the scene named on the command line, checked against the snapshot's.

@@ -16,7 +16,7 @@ import sys
 
 
 def run_setup(setup, out: str, *, overwrite: bool = False, plot: bool = True,
-              progress: bool | None = None) -> dict:
+              progress: bool | None = None, files: int = 1) -> dict:
     """Run `setup` from its initial state and write everything into folder `out`.
 
     Args:
@@ -25,27 +25,31 @@ def run_setup(setup, out: str, *, overwrite: bool = False, plot: bool = True,
         (then only that run's own files are removed first).
       plot: write the figures.
       progress: progress bar on stderr (default: when stderr is a terminal).
+      files: files per snapshot (1: one file; k: the multi-file set snapshot_NNN.0.hdf5 ...,
+        `io.write_snapshot`).
     Returns:
       the summary dict also written to `out/summary.json`.
     """
     from jaxsph import restart
 
     restart.prepare_output_dir(out, overwrite)
-    return run_plan(lambda: restart.fresh(setup), out, plot=plot, progress=progress)
+    return run_plan(lambda: restart.fresh(setup), out, plot=plot, progress=progress,
+                    files=files)
 
 
 def run_plan(make_plan, out: str, *, restart_from: str | None = None, plot: bool = True,
-             progress: bool | None = None, cache: str | None = None, devices=1) -> dict:
+             progress: bool | None = None, cache: str | None = None, devices=1,
+             files: int = 1) -> dict:
     """Build the plan (`make_plan()`, timed with the compilations) and run it into `out`
-    (prepared by the caller) on `devices` devices (jaxsph.distributed when not 1); returns
-    the summary."""
+    (prepared by the caller) on `devices` devices (jaxsph.distributed when not 1), writing
+    each snapshot as `files` files; returns the summary."""
     from jaxsph import runstats
     from jaxsph.analysis import FIELDS
 
     with runstats.CompileMonitor() as monitor:
         plan = make_plan()
         result, table, writer = _run(plan, out, restart_from=restart_from,
-                                     progress=progress, devices=devices)
+                                     progress=progress, devices=devices, files=files)
     setup, config = plan.setup, plan.setup.config
     steps_here = result.steps - plan.run_kwargs.get("start_step", 0)
     summary = {"scene": setup.name, "n_particles": int(setup.state.n), "steps": result.steps,
@@ -56,7 +60,7 @@ def run_plan(make_plan, out: str, *, restart_from: str | None = None, plot: bool
                "particle_updates": int(setup.state.n) * steps_here,
                "global_step_particle_updates": int(setup.state.n) * steps_here,
                "peak_rss_bytes": runstats.peak_rss_bytes(), "compile_cache": cache,
-               "restart_from": restart_from, "config": config}
+               "restart_from": restart_from, "files_per_snapshot": files, "config": config}
     shards = getattr(result, "shards", None)
     if shards is not None:
         import dataclasses as _dc
@@ -117,7 +121,7 @@ def _relative(table_row, exact_means):
             for k in exact_means}
 
 
-def _run(plan, out, *, restart_from=None, progress=None, devices=1):
+def _run(plan, out, *, restart_from=None, progress=None, devices=1, files=1):
     """Write initial.hdf5 (fresh runs), run, collect L1 rows; (result, table, writer)."""
     import numpy as np
 
@@ -125,6 +129,7 @@ def _run(plan, out, *, restart_from=None, progress=None, devices=1):
     from jaxsph.analysis import FIELDS, l1_errors
 
     setup, config = plan.setup, plan.setup.config
+    snapshots = restart.SnapshotWriter(out, setup, files=files)     # checks files <= n
     table = []
 
     def on_output(index, state, fields):
@@ -170,7 +175,7 @@ def _run(plan, out, *, restart_from=None, progress=None, devices=1):
         run = functools.partial(distributed.run, devices=devices, config=config)
     result = run(setup.model, plan.state, setup.params,
                  output_times=plan.output_times, on_output=on_output,
-                 on_snapshot=restart.SnapshotWriter(out, setup),
+                 on_snapshot=snapshots,
                  integrator=config.get("integrator", "rk2"),
                  progress=progress, **plan.run_kwargs, **extra)
     return result, table, writer

@@ -112,6 +112,43 @@ def test_prepare_output_dir(tmp_path, straight):
         restart.prepare_output_dir(tmp_path / "afile")
 
 
+def test_multi_file_snapshots_count_as_one_output(tmp_path, straight):
+    """A set (snapshot_001.0.hdf5 ... and its virtual snapshot_001.hdf5) is one output of
+    list_snapshots; run_files lists every file, so --overwrite removes them all."""
+    out, setup, _ = straight
+    target = tmp_path / "run"
+    target.mkdir()
+    io.write_snapshot(target / "snapshot_000.hdf5", setup.state, box=setup.model.box)
+    io.write_snapshot(target / "snapshot_001.hdf5", setup.state, box=setup.model.box, files=3)
+    io.write_snapshot(target / "snapshot_002.hdf5", setup.state, box=setup.model.box, files=2)
+    os.remove(target / "snapshot_002.hdf5")     # a set without its virtual file
+    assert restart.list_snapshots(target) == [str(target / n) for n in (
+        "snapshot_000.hdf5", "snapshot_001.hdf5", "snapshot_002.0.hdf5")]
+    assert len(restart.run_files(target)) == 1 + 4 + 2
+    restart.prepare_output_dir(target, overwrite=True)
+    assert os.listdir(target) == []
+
+
+def test_resume_from_a_multi_file_snapshot_is_the_single_files(straight, tmp_path):
+    """The same snapshot written as 3 files resumes, from its virtual file, its base name
+    or any of its files, into the Plan of the single file: state bit for bit, same output
+    times, counters and parameters (so the continued run is the same run)."""
+    out, setup, _ = straight
+    single = restart.list_snapshots(out)[1]
+    state, info = io.read_snapshot(single)
+    fields = type("Fields", (), {"density": info["density"], "pressure": info["pressure"]})
+    restart.write_run_snapshot(str(tmp_path / "snapshot_001.hdf5"), setup, state, fields,
+                               info["meta"], files=3)
+    want = restart.resume(single)
+    for name in ("snapshot_001.hdf5", "snapshot_001", "snapshot_001.2.hdf5"):
+        plan = restart.resume(tmp_path / name)
+        assert plan.output_times == want.output_times and plan.run_kwargs == want.run_kwargs
+        for field in FIELDS:
+            np.testing.assert_array_equal(getattr(plan.state, field),
+                                          getattr(want.state, field), err_msg=field)
+        assert restart._flatten(plan.setup.params) == restart._flatten(want.setup.params)
+
+
 WRITER = textwrap.dedent("""
     import sys, numpy as np
     from jaxsph import io
@@ -188,6 +225,34 @@ def test_cli_restart_continues_bit_for_bit(tmp_path):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert sorted(p.name for p in (tmp_path / "c").iterdir()) == [
         "errors.json", "snapshot_000.hdf5", "snapshot_001.hdf5", "snapshot_002.hdf5", "summary.json"]
+
+
+def test_cli_files_per_snapshot(tmp_path, straight):
+    """`--files-per-snapshot 3` writes every snapshot as 3 files + the virtual file, equal to
+    the single-file run (`straight`) bit for bit; `--restart` from a set's base name
+    continues it (here into single files); bad values are refused before anything runs."""
+    from jaxsph import cli
+
+    base = ["run", "sod", "--set", "resolution=64", "--set", "smoothing=fixed", "--no-plot"]
+    for bad in ("0", "two", "per-process"):
+        assert cli.main(base + ["--out", str(tmp_path / "bad"), "--files-per-snapshot",
+                                bad]) == 2
+    assert not (tmp_path / "bad").exists()
+    assert cli.main(base + ["--out", str(tmp_path / "bad"), "--files-per-snapshot",
+                            "1000"]) == 2                       # more files than particles
+    assert not restart.holds_run(tmp_path / "bad")
+    assert cli.main(base + ["--out", str(tmp_path / "m"), "--files-per-snapshot", "3"]) == 0
+    names = sorted(p.name for p in (tmp_path / "m").iterdir())
+    assert [n for n in names if n.startswith("snapshot_002")] == [
+        "snapshot_002.0.hdf5", "snapshot_002.1.hdf5", "snapshot_002.2.hdf5", "snapshot_002.hdf5"]
+    assert json.loads((tmp_path / "m" / "summary.json").read_text())["files_per_snapshot"] == 3
+    assert cli.main(["run", "sod", "--restart", str(tmp_path / "m" / "snapshot_000"), "--out",
+                     str(tmp_path / "r"), "--no-plot"]) == 0
+    a, _ = io.read_snapshot(straight[0] / "snapshot_002.hdf5")
+    for other in ("m/snapshot_002.1.hdf5", "r/snapshot_002.hdf5"):
+        b, _ = io.read_snapshot(tmp_path / other)
+        for name in FIELDS:
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=other)
 
 
 @pytest.mark.slow
