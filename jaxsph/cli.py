@@ -222,17 +222,19 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument("--restart", metavar="SNAPSHOT",
                        help="continue the run that wrote SNAPSHOT (any snapshot_NNN.hdf5 or "
                             "initial.hdf5; for a multi-file snapshot any of its files or its "
-                            "base name snapshot_NNN), bit for bit; on any --devices; writes "
-                            "into its folder unless --out")
+                            "base name snapshot_NNN), bit for bit (on another --devices "
+                            "count to round-off, docs/distributed.md); writes into its folder "
+                            "unless --out")
     p_run.add_argument("--devices", default="1", metavar="N",
                        help="run on N devices (an int, or 'all': every local device) with "
                             "jax.sharding / shard_map (jaxsph.distributed); default 1. On CPU "
                             "set XLA_FLAGS=--xla_force_host_platform_device_count=N first")
     p_run.add_argument("--files-per-snapshot", default="1", metavar="N",
-                       help="write each snapshot as N files snapshot_NNN.0.hdf5 ... (the "
-                            "GADGET/SWIFT multi-file convention, cut along the Morton curve), "
-                            "or 'per-device': one file per device (the rows each device "
-                            "owns); default 1: one gathered file snapshot_NNN.hdf5")
+                       help="write each snapshot as N files snapshot_NNN.0.hdf5 ... plus "
+                            "SWIFT's virtual file snapshot_NNN.hdf5 over them (the GADGET/"
+                            "SWIFT multi-file convention, cut along the Morton curve), or "
+                            "'per-device': one file per device (the rows each device owns); "
+                            "default 1: one gathered file snapshot_NNN.hdf5")
     p_run.add_argument("--no-plot", action="store_true",
                        help="write no figures (snapshots, summary.json, errors.json only)")
     p_run.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
