@@ -1,8 +1,10 @@
 """Multi-file snapshots (GADGET/SWIFT convention, jaxsph/snapshot_sets.py): a set of k files
 reads back bit for bit the single file's arrays (every field, every particle type) from any
 of its names; its files hold the Morton segments the devices own; writes are atomic and
-replace the other form; a bad set is refused naming the file."""
+replace the other form; a bad set is refused naming the file. The slow test restarts a
+4-device run's per-device files on 1 and 2 devices (subprocess, 4 host devices)."""
 
+import json
 import os
 import shutil
 import subprocess
@@ -355,3 +357,35 @@ def test_another_codes_set_is_joined_in_file_order(tmp_path):
     np.testing.assert_array_equal(state.position, x)
     np.testing.assert_array_equal(state.mass, m)
     assert info["files"] == 2 and io.read_info(tmp_path / "snapshot_0007")["n"] == 10
+
+
+@pytest.mark.slow
+def test_restart_across_device_counts(tmp_path):
+    """Sod (200 particles, equal spacing, switch=none, t_end = 0.02, 3 outputs) on 4 host
+    devices writing one file per device, restarted from its first output on 1 device (from
+    the set's base name) and on 2 devices (from one of its files): the same steps and final
+    state as the uninterrupted 4-device run. Measured (pinned core): on 2 devices bit for
+    bit (0); on 1 device within 6.6e-16 relative (the single-device path sums in another
+    order than the sharded one: the 4-device run itself differs from the 1-device run by
+    <= 9.3e-16 at the first output). Bound asserted: 1e-12 relative per field, and every
+    file of the 4-device snapshot holds exactly the rows its device owns."""
+    cmd = [sys.executable, os.path.join(HERE, "restart_runs.py"), str(tmp_path), "--set",
+           "switch=none", "resolution=100", "setup=equal-spacing", "t_end=0.02"]
+    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    env.pop("XLA_FLAGS", None)
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1800)
+    assert out.returncode == 0, out.stderr[-3000:]
+    line = [x for x in out.stdout.splitlines() if x.startswith("RESULT ")][-1]
+    report = json.loads(line[len("RESULT "):])
+    assert report["devices"] == {"four": 4, "one": 1, "on1": 1, "on2": 2}
+    assert len(set(report["steps"].values())) == 1, report["steps"]
+    assert report["per_device_files_hold_owned_rows"] == [True] * 4
+    assert [n for n in report["files"]["four"] if n.startswith("snapshot_000.")] == [
+        f"snapshot_000.{d}.hdf5" for d in range(4)] + ["snapshot_000.hdf5"]
+    assert "snapshot_001.1.hdf5" in report["files"]["on2"]
+    assert "snapshot_001.hdf5" in report["files"]["on1"]
+    for name, diff in report["vs_four"].items():
+        for field, value in diff.items():
+            assert value <= 1e-12, (name, field, value)
+    for field, value in report["first_output_four_vs_one"].items():
+        assert value <= 1e-12, (field, value)
