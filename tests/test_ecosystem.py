@@ -241,3 +241,33 @@ def test_yt_reads_every_particle_type(gas_and_dark_matter):
         np.testing.assert_array_equal(np.sort(ids), np.arange(550)[rows])
         np.testing.assert_allclose(ad[ptype, "Mass"].to("code_mass").value,
                                    np.asarray(state.mass)[ids], rtol=1e-12)
+
+
+def test_readers_open_a_multi_file_set_through_its_virtual_file(gas_and_dark_matter, tmp_path):
+    """A 3-file set: swiftsimio (and yt) open its virtual file snapshot_000.hdf5 as the
+    whole snapshot (every type, every particle, values by ID equal to the single file's);
+    one file of the set alone is a partial snapshot holding only its own rows (swiftsimio
+    flags it partial; yt's SWIFT frontend reads one file)."""
+    path, state = gas_and_dark_matter
+    io.write_snapshot(tmp_path / "snapshot_000.hdf5", state, files=3)
+    single = swiftsimio.load(str(path))
+    whole = swiftsimio.load(str(tmp_path / "snapshot_000.hdf5"))
+    assert not whole.metadata.partial_snapshot
+    for group in ("gas", "dark_matter", "stars"):
+        a, b = getattr(single, group), getattr(whole, group)
+        order = np.argsort(b.particle_ids.value)
+        np.testing.assert_array_equal(b.particle_ids.value[order], a.particle_ids.value)
+        np.testing.assert_array_equal(b.masses.value[order], a.masses.value)
+        np.testing.assert_array_equal(b.velocities.value[order], a.velocities.value)
+        assert b.masses.units == a.masses.units
+    one = swiftsimio.load(str(tmp_path / "snapshot_000.1.hdf5"))
+    with h5py.File(tmp_path / "snapshot_000.1.hdf5", "r") as f:
+        own = f["Header"].attrs["NumPart_ThisFile"]
+    assert one.metadata.partial_snapshot and len(one.gas.masses) == own[0] < 300
+    yt, ds = _yt_load(tmp_path / "snapshot_000.hdf5")
+    ad = ds.all_data()
+    for ptype, count in (("PartType0", 300), ("PartType1", 200), ("PartType4", 50)):
+        ids = np.asarray(ad[ptype, "ParticleIDs"]).astype(int)
+        assert len(ids) == count
+        np.testing.assert_allclose(ad[ptype, "Mass"].to("code_mass").value,
+                                   np.asarray(state.mass)[ids], rtol=1e-12)
