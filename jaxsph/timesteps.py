@@ -58,8 +58,10 @@ import numpy as np
 from jaxsph.density import fields_from_density
 from jaxsph.model import Model
 from jaxsph.neighbours import make_pairs
+from jaxsph.physics import gravity
 from jaxsph.physics.common import within_support
 from jaxsph.physics.switches import velocity_gradients
+from jaxsph.physics.term import compose
 from jaxsph.state import Fields, Rates, integrated
 
 LEVELS = 29                 # ticks per output interval: 2^29 (int32 sums stay below 2^31)
@@ -128,13 +130,51 @@ def check_model(model: Model, config: dict | None = None):
                          f"partners); use switch=none, or timesteps=global")
 
 
-def own_dt(model: Model, state, fields, pairs, params):
-    """[n] each particle's own step limit: min over the terms' per-particle `dt_limits`."""
-    limits = model.term.dt_limits(state, fields, pairs, params)
+def own_dt(model: Model, state, fields, pairs, params, term=None):
+    """[n] each particle's own step limit: min over the terms' per-particle `dt_limits`
+    (those of `term`, default the model's)."""
+    limits = (model.term if term is None else term).dt_limits(state, fields, pairs, params)
     if not limits:
         return jnp.full(state.mass.shape, jnp.inf, state.position.dtype)
     return jnp.min(jnp.stack([jnp.asarray(v, state.position.dtype) for v in limits.values()]),
                    axis=0)
+
+
+def split_long_range(model: Model, state, params):
+    """(short, long): the model's term without its long-range parts (Term.long_range,
+    direct-sum gravity) and those parts, when they can be evaluated at a subset of the
+    particles (a State whose softening is one number: per-type softenings are per block,
+    which a gathered subset does not keep); else (model.term, ())."""
+    parts = model.term.parts or (model.term,)
+    long = tuple(t for t in parts if t.long_range is not None)
+    if not long or (state.counts is not None and "gravity" in params and jnp.ndim(
+            gravity.particle_softening(state, params))):
+        return model.term, ()
+    return compose(*[t for t in parts if t.long_range is None]), long
+
+
+def long_range_at(long, state, params, active, capacity_a: int):
+    """Rates [n] and own dt [n] of the long-range terms `long` at the `active` [n] particles
+    only (at most capacity_a of them, gathered in order; zeros / inf elsewhere), the sources
+    being every particle: O(capacity_a N) work instead of O(N^2)."""
+    n = state.n
+    idx = jnp.nonzero(active, size=capacity_a, fill_value=n)[0]
+    take = jnp.minimum(idx, n - 1)
+    targets = state.replace(position=state.position[take], velocity=state.velocity[take],
+                            mass=state.mass[take], internal_energy=state.internal_energy[take],
+                            smoothing_length=state.smoothing_length[take], extra={},
+                            counts=None)
+    dtype = state.position.dtype
+    acc = jnp.zeros_like(state.position)
+    du = jnp.zeros_like(state.internal_energy)
+    dt = jnp.full((n,), jnp.inf, dtype)
+    for term in long:
+        rates, limits = term.long_range(targets, state, params)
+        acc = acc.at[idx].add(rates.acceleration, mode="drop")
+        du = du.at[idx].add(rates.energy_rate, mode="drop")
+        for value in limits.values():
+            dt = dt.at[idx].min(jnp.asarray(value, dtype), mode="drop")
+    return Rates(acc, du, {}), dt
 
 
 def bin_of(dt, block, k_min, levels=LEVELS):
@@ -220,6 +260,7 @@ def evaluate_active(model: Model, state, nbrs, params, active, fields_old, rates
     n_active = jnp.sum(active.astype(jnp.int32))
     n_pairs = jnp.sum(jnp.where(active, hi - lo, 0))
     classes = capacity_classes(n, nbrs.capacity)
+    short, long = split_long_range(model, state, params)
     fits = jnp.asarray([(n_active <= a) & (n_pairs <= c) for a, c in classes])
     choice = jnp.argmax(fits).astype(jnp.int32)
 
@@ -232,8 +273,14 @@ def evaluate_active(model: Model, state, nbrs, params, active, fields_old, rates
             pairs = make_pairs(state.position, sub, model.displacement_fn)
             new_fields = model.fields_fn(state, pairs, params)
             fields = _where_tree(active, new_fields, fields_old)
-            rates = model.term.rates(state, fields, pairs, params)
-            dt_own = own_dt(model, state, fields, pairs, params)
+            if long and a_cap < n:      # long-range sums at the active targets only
+                rates = short.rates(state, fields, pairs, params)
+                dt_own = own_dt(model, state, fields, pairs, params, short)
+                far_rates, far_dt = long_range_at(long, state, params, active, a_cap)
+                rates, dt_own = rates + far_rates, jnp.minimum(dt_own, far_dt)
+            else:
+                rates = model.term.rates(state, fields, pairs, params)
+                dt_own = own_dt(model, state, fields, pairs, params)
             near = within_support(model.kernel, pairs, fields.smoothing_length)
             extra = bins_fn(pairs, near, dt_own, fields)
             if div_old is None:

@@ -258,3 +258,27 @@ def test_drifted_partner_density_misses_the_fresh_sum_at_second_order(smoothing)
     assert held[0] / held[1] == pytest.approx(2.0, rel=0.1)          # first order
     assert drifted[0] / drifted[1] > 3.5                              # second order
     assert drifted[0] < 0.05 * held[0]
+
+
+def test_gravity_at_the_active_particles_only_equals_the_full_sum():
+    """Direct-sum gravity summed at the active targets only (`long_range_at`, the active
+    rows gathered, every particle a source) equals the full O(N^2) sum at those rows to
+    round-off, with zeros / inf elsewhere; the split keeps the hydro terms whole."""
+    from jaxsph.physics import gravity
+
+    s = build("evrard", n=300)
+    state, params = s.state, s.params
+    short, long = timesteps.split_long_range(s.model, state, params)
+    assert [t.name for t in long] == ["gravity"] and "gravity" not in short.name.split("+")
+    full = gravity.accelerations(state.position, state.mass, params["gravity"]["G"],
+                                 params["gravity"]["softening"])
+    full_dt = gravity.acceleration_limits(full, params)[gravity.ACCELERATION]
+    active = jnp.asarray(np.random.default_rng(1).uniform(size=state.n) < 0.1)
+    rates, dt = timesteps.long_range_at(long, state, params, active, 64)
+    a = np.asarray(active)
+    scale = np.max(np.abs(np.asarray(full)))
+    assert np.max(np.abs(np.asarray(rates.acceleration)[a] - np.asarray(full)[a])) <= 1e-14 * scale
+    assert np.all(np.asarray(rates.acceleration)[~a] == 0)
+    np.testing.assert_allclose(np.asarray(dt)[a], np.asarray(full_dt)[a], rtol=1e-14)
+    assert np.all(np.isinf(np.asarray(dt)[~a]))
+    assert np.all(np.asarray(rates.energy_rate) == 0)
