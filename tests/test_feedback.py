@@ -195,3 +195,48 @@ def test_supernova_expands_like_sedov_taylor():
         e = float(jnp.sum(gas.mass * (gas.internal_energy - u0
                                       + 0.5 * jnp.sum(gas.velocity**2, axis=1))))
         assert abs(e - 1.0) < 1e-3
+
+
+@pytest.mark.slow
+def test_supernova_with_cooling_is_sedov_taylor_until_the_shell_forms():
+    """One supernova (E = 1 code = 1.99e53 erg, GALACTIC units, 1 kpc box) in uniform 2D gas
+    at the cooling floor (T = 1e4 K), KWH96 cooling on (experiments/supernova_cooling.py).
+    Thin gas (n_H = 0.01 cm^-3; the shell would form at ~2 Myr, Kim & Ostriker 2015): the
+    shock radius stays within 5 % of the exact Sedov-Taylor radius at R = 0.2, 0.3 and under
+    1 % of E is radiated. Dense gas (n_H = 1): most of E is radiated (> 50 % by R_ST = 0.2)
+    and the blast falls behind Sedov-Taylor (> 10 % at R_ST = 0.3, measured -23 % at
+    n = 16). Both: thermal + kinetic + radiated = E within 1e-3 (the split conserves what the
+    hydro step conserves)."""
+    import dataclasses
+
+    from jaxsph.physics import cooling as cooling_
+    from jaxsph.physics.term import compose
+    from jaxsph.scenes import build
+    from jaxsph.scenes.sedov import measure, with_supernova
+    from jaxsph.simulate import run
+
+    for n_H in (0.01, 1.0):
+        rho0 = float(cooling_.code_density(n_H))
+        u_amb = float(cooling_.u_from_temperature(1e4))
+        s = build("sedov", dim=2, n=32, outputs=3, rho0=rho0, p0=(2 / 3) * rho0 * u_amb,
+                  neighbours="all_pairs")
+        model, state, u0 = with_supernova(s)
+        model = dataclasses.replace(model, term=compose(model.term, cooling_.cooling()))
+        params = {**s.params, "cooling": cooling_.cooling_params(1.0)}
+        g = s.state.n
+        res = run(model, state, params, output_times=s.output_times[1:])
+        for st, f in res.outputs:
+            gas = gas_view(st)
+            fg = type(f)(**{k: getattr(f, k)[:g] for k in f.__dataclass_fields__})
+            m = measure(s, gas, fg)
+            error = m["shock"]["radius"] / m["exact_radius"] - 1
+            radiated = float(jnp.sum(gas.mass * gas.extra[cooling_.RADIATED]))
+            e = float(jnp.sum(gas.mass * (gas.internal_energy - u0
+                                          + 0.5 * jnp.sum(gas.velocity**2, axis=1)))) + radiated
+            assert abs(e - 1.0) < 1e-3, (n_H, e)
+            if n_H < 0.1:
+                assert abs(error) < 0.05 and radiated < 0.01, (n_H, m["shock"], radiated)
+            else:
+                assert radiated > 0.5, (n_H, radiated)
+        if n_H >= 0.1:
+            assert error < -0.10, (n_H, m["shock"])
