@@ -6,12 +6,14 @@
 2. Feedback energy budget: one star (1e-5 code mass = 1e5 Msun) in 400 random gas
    particles: (sum m Delta u - E) / E in float64 and float32; the DVS12 stochastic variant
    (Delta T = 10^7.5 K): mean injected energy over 200 seeds against E.
-3. One supernova (E = 1 code) in uniform 2D gas (the sedov scene's lattice, ambient
+3. One supernova (E = 1 code) in uniform 2D and 3D gas (the sedov scene's lattice, ambient
    p0 = 1e-5, no cooling): measured shock radius against the exact Sedov-Taylor radius at
-   R = 0.1, 0.2, 0.3, energy conservation, for n = 24 and 32 per side.
+   R = 0.1, 0.2, 0.3, energy conservation, for n = 24 and 32 per side in 2D (all pairs) and
+   16, 24, 32 in 3D (tree search).
 
 Writes experiments/results/star_formation_feedback.{json,md}.
-Usage: python experiments/star_formation_feedback.py [--sedov 24 32] [--quick]
+Usage: python experiments/star_formation_feedback.py [--sedov 24 32] [--sedov-3d 16 24 32]
+       [--quick]
 """
 
 from __future__ import annotations
@@ -121,8 +123,9 @@ def energy_budget(seeds):
     return out
 
 
-def sedov(n):
-    s = build("sedov", dim=2, n=n, outputs=3, neighbours="all_pairs")
+def sedov(n, dim=2):
+    s = build("sedov", dim=dim, n=n, outputs=3,
+              neighbours="all_pairs" if dim == 2 else "tree")
     model, state, u0 = with_supernova(s)
     g = s.state.n
     t0 = time.perf_counter()
@@ -139,18 +142,20 @@ def sedov(n):
                      "relative_error": m["shock"]["radius"] / m["exact_radius"] - 1,
                      "peak": m["shock"]["peak"], "front": m["shock"]["front"],
                      "energy": e})
-    return {"n": n, "steps": res.steps, "wall_s": wall, "outputs": rows}
+    return {"n": n, "dim": dim, "steps": res.steps, "wall_s": wall, "outputs": rows}
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sedov", type=int, nargs="*", default=[24, 32])
+    ap.add_argument("--sedov-3d", type=int, nargs="*", default=[16, 24, 32])
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     seeds = 10 if args.quick else 40
     result = {"conversion_rate": conversion_rate(seeds),
               "energy_budget": energy_budget(50 if args.quick else 200),
-              "sedov_2d": [sedov(n) for n in args.sedov]}
+              "sedov_2d": [sedov(n) for n in args.sedov],
+              "sedov_3d": [sedov(n, dim=3) for n in args.sedov_3d]}
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "star_formation_feedback.json").write_text(json.dumps(result, indent=2))
     lines = ["# Star formation and supernova feedback (issue 16)", "",
@@ -172,17 +177,19 @@ def main():
               f"{eb['dvs12']['mean_over_budget']:.4f} +- "
               f"{eb['dvs12']['standard_error_over_budget']:.4f}, "
               f"{eb['dvs12']['mean_heated']:.2f} particles heated on average", "",
-              "## One supernova in uniform 2D gas vs Sedov-Taylor (no cooling)", "",
-              "| n | R exact | R measured | error | energy / E | steps | wall s |",
-              "|---|---|---|---|---|---|---|"]
-    for case in result["sedov_2d"]:
+              "## One supernova in uniform gas vs Sedov-Taylor (no cooling)", "",
+              "2D: all pairs; 3D: the tree search (the lattice n^3, the star at the centre).",
+              "", "| dim | n | R exact | R / dx | R measured | error | energy / E | steps "
+              "| wall s |", "|---|---|---|---|---|---|---|---|---|"]
+    for case in result["sedov_2d"] + result["sedov_3d"]:
         for r in case["outputs"]:
-            lines.append(f"| {case['n']} | {r['exact_radius']:.3f} | {r['shock_radius']:.4f} | "
+            lines.append(f"| {case.get('dim', 2)} | {case['n']} | {r['exact_radius']:.3f} | "
+                         f"{r['exact_radius'] * case['n']:.1f} | {r['shock_radius']:.4f} | "
                          f"{100 * r['relative_error']:+.1f} % | {r['energy']:.5f} | "
                          f"{case['steps']} | {case['wall_s']:.0f} |")
-    lines += ["", "R = 0.1 is 2.4 (n = 24) / 3.2 (n = 32) lattice spacings: the blast is not "
-              "resolved there; the 5 % criterion is tested at R = 0.2 and 0.3 with n = 32 "
-              "(tests/test_feedback.py, slow)."]
+    lines += ["", "R / dx: the exact radius in lattice spacings. R = 0.1 is 2.4 (n = 24) / "
+              "3.2 (n = 32) spacings: the blast is not resolved there; the 5 % criterion is "
+              "tested at R = 0.2 and 0.3 with n = 32 in 2D (tests/test_feedback.py, slow)."]
     (RESULTS / "star_formation_feedback.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -1,7 +1,7 @@
 """The multi-dimensional suite (issues 12, 14): Sedov, Gresho and Noh at the sizes this
 2-core machine affords, each scene's own `report` (JSON + figure) plus one summary table.
 
-    python experiments/suite.py [--only sedov,gresho,noh,sedov3d,sedov3d_mach,noh_t2] [--quick]
+    python experiments/suite.py [--only sedov,gresho,noh,sedov3d,sedov3d_mach,noh_t2,noh3d_t2] [--quick]
 
 Writes experiments/results/suite.json and suite_<case>/ (the scene reports). suite.md is
 written by hand from suite.json with the published comparison values and their sources.
@@ -36,6 +36,8 @@ CASES = {
     "sedov3d_mach": [("sedov_3d_n16_p1e-10", dict(dim=3, n=16, p0=1e-10))],
     # issue 14's extreme: Noh to t = 2 (gas out to R = 3 so the inflow lasts), spacing 1/16
     "noh_t2": [("noh_2d_r3_t2", dict(dim=2, radius=3.0, n=96, t_end=2.0, outputs=4))],
+    # the same in 3D, gas out to R = 2.5 (the inflow from there arrives at t = 2.5), 1/6
+    "noh3d_t2": [("noh_3d_r2.5_t2", dict(dim=3, radius=2.5, n=30, t_end=2.0, outputs=4))],
 }
 QUICK = {
     "sedov": [("sedov_2d_n16", dict(dim=2, n=16, neighbours="all_pairs"))],
@@ -69,7 +71,8 @@ def main():
     table = QUICK if args.quick else CASES
     rows = []
     for group in args.only.split(","):
-        scene = {"sedov3d": "sedov", "sedov3d_mach": "sedov", "noh_t2": "noh"}.get(group, group)
+        scene = {"sedov3d": "sedov", "sedov3d_mach": "sedov", "noh_t2": "noh",
+                 "noh3d_t2": "noh"}.get(group, group)
         for name, overrides in table[group]:
             print(f"== {name}", flush=True)
             rows.append(run_case(name, overrides, scene))
