@@ -189,7 +189,9 @@ def main():
                          f"{case['steps']} | {case['wall_s']:.0f} |")
     lines += ["", "R / dx: the exact radius in lattice spacings. R = 0.1 is 2.4 (n = 24) / "
               "3.2 (n = 32) spacings: the blast is not resolved there; the 5 % criterion is "
-              "tested at R = 0.2 and 0.3 with n = 32 in 2D (tests/test_feedback.py, slow)."]
+              "tested at R = 0.2 and 0.3 with n = 32 in 2D (tests/test_feedback.py, slow). 3D: "
+              "see the table (session 11: within 5 % at R = 0.2 and 0.3 from n = 32; the "
+              "n = 32 run peaked at 16.3 GB RSS, 1926 s on one core: not a test here)."]
     (RESULTS / "star_formation_feedback.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
