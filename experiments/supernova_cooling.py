@@ -139,6 +139,18 @@ def main():
                 f"{100 * r['relative_error']:+.1f} % | {sp} | {r['radiated_fraction']:.3f} | "
                 f"{r['thermal_fraction']:.3f} | {r['kinetic_fraction']:.3f} | "
                 f"{r['budget']:.5f} | {c['steps']} | {c['wall_s']:.0f} |")
+    lines += ["", "Reading (session 11's run): at n_H = 0.01 cooling radiates < 0.1 % of E by "
+              "R = 0.3 and the radii are those of the adiabatic runs (star_formation_feedback.md: "
+              "2D n = 32 +1.3 % / -0.4 %, 3D n = 24 +6.4 % / +1.3 % at R = 0.2 / 0.3): "
+              "Sedov-Taylor until cooling matters. At n_H = 1 the shell forms early (3D "
+              "t_sf = 0.14 Myr): 55 % (3D) / 76 % (2D) of E is radiated by R_ST = 0.3 and "
+              "the blast lags Sedov-Taylor (-5 % 3D, -18.5 % 2D); the 3D radius is +17 % above "
+              "the snowplow estimate, with r_sf = 0.10 kpc only 2.4 lattice spacings (Kim & "
+              "Ostriker 2015 ask r_sf / dx > 3 for a converged radial momentum). The budget "
+              "(thermal + kinetic + radiated) is 0.9992-0.9997 of E in every case, as without "
+              "cooling: the split adds no error of its own. Slow test: "
+              "tests/test_feedback.py::test_supernova_with_cooling_is_sedov_taylor_until_the_"
+              "shell_forms (2D n = 32)."]
     (RESULTS / "supernova_cooling.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
