@@ -1,5 +1,7 @@
 """Command line: `jaxsph list [-v]`, `jaxsph run SCENE [--set key=value ...] [--out DIR]
-[--restart SNAPSHOT] [--devices N|all] [--files-per-snapshot N|per-device]`, `jaxsph plot SNAPSHOT ...`, `jaxsph tune`, `jaxsph --version`.
+[--restart SNAPSHOT] [--devices N|all] [--files-per-snapshot N|per-device]
+[--coordinator HOST:PORT|auto --num-processes P --process-id I]`, `jaxsph plot SNAPSHOT ...`,
+`jaxsph tune`, `jaxsph --version`.
 
 `run` writes into its folder: snapshots (SWIFT layout, yt and swiftsimio open them),
 `initial.hdf5` (t = 0), `summary.json` (steps, wall/CPU time, compilations, memory),
@@ -89,7 +91,32 @@ def cmd_list(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from jaxsph import restart, runner
+    from jaxsph import multihost, runner
+
+    # Before anything touches a JAX backend: the launch options, then the connection.
+    several = (multihost.start(args.coordinator, args.num_processes, args.process_id)
+               and multihost.several())
+    if not several:
+        make_plan, out, cache, devices, files = _prepare_run(args, several=False)
+    else:
+        # Every process checks the run; a refusal on one is raised on all (none goes on
+        # to wait for the others in a collective).
+        error = None
+        try:
+            make_plan, out, cache, devices, files = _prepare_run(args, several=True)
+        except ValueError as err:
+            error = str(err)
+        multihost.agree(error)
+    runner.run_plan(make_plan, out, restart_from=args.restart, plot=not args.no_plot,
+                    progress=args.progress, cache=cache, devices=devices, files=files)
+    return 0
+
+
+def _prepare_run(args, *, several: bool):
+    """`jaxsph run`'s checks, all before anything compiles, and the output folder (with
+    `several` processes made ready by process 0 only): (make_plan, out, cache, devices,
+    files)."""
+    from jaxsph import multihost, restart
     from jaxsph.scenes import get_scene
 
     scene = get_scene(args.scene)
@@ -110,7 +137,14 @@ def cmd_run(args) -> int:
             jax.config.update("jax_enable_x64", True)
         plan = None
         out = args.out or os.path.join("runs", args.scene)
-    restart.prepare_output_dir(out, args.overwrite, resume_from=args.restart)
+    if several and devices == 1:
+        import jax
+
+        raise ValueError(f"a run across {jax.process_count()} processes needs --devices all "
+                         f"(or a multiple of {jax.process_count()}); --devices 1 would run "
+                         "the whole scene in every process")
+    if not several or multihost.is_writer():
+        restart.prepare_output_dir(out, args.overwrite, resume_from=args.restart)
     if devices != 1:
         # Before anything compiles: the device count, and the physics a sharded run has.
         from jaxsph import distributed
@@ -128,9 +162,7 @@ def cmd_run(args) -> int:
         snapshot_sets.check_files(files, int(plan.state.n))
     make_plan = (lambda: plan) if plan is not None else (
         lambda: restart.fresh(scene.builder(config)))
-    runner.run_plan(make_plan, out, restart_from=args.restart, plot=not args.no_plot,
-                    progress=args.progress, cache=cache, devices=devices, files=files)
-    return 0
+    return make_plan, out, cache, devices, files
 
 
 def _devices(value):
@@ -226,9 +258,21 @@ def build_parser() -> argparse.ArgumentParser:
                             "count to round-off, docs/distributed.md); writes into its folder "
                             "unless --out")
     p_run.add_argument("--devices", default="1", metavar="N",
-                       help="run on N devices (an int, or 'all': every local device) with "
+                       help="run on N devices (an int, or 'all': every device, of every "
+                            "process with --coordinator) with "
                             "jax.sharding / shard_map (jaxsph.distributed); default 1. On CPU "
                             "set XLA_FLAGS=--xla_force_host_platform_device_count=N first")
+    p_run.add_argument("--coordinator", metavar="HOST:PORT",
+                       help="run across several processes (hosts): process 0's address and a "
+                            "free port, the same on every process, with --num-processes and "
+                            "--process-id (jax.distributed.initialize; on CPU its collectives "
+                            "are gloo's), and --devices all; or 'auto': JAX's cluster "
+                            "detection (Slurm, Open MPI). Every process runs the same command; "
+                            "process 0 writes the files (docs/distributed.md)")
+    p_run.add_argument("--num-processes", metavar="P",
+                       help="the number of processes of a run across processes (--coordinator)")
+    p_run.add_argument("--process-id", metavar="I",
+                       help="this process's index, 0 ... P - 1 (--coordinator)")
     p_run.add_argument("--files-per-snapshot", default="1", metavar="N",
                        help="write each snapshot as N files snapshot_NNN.0.hdf5 ... plus "
                             "SWIFT's virtual file snapshot_NNN.hdf5 over them (the GADGET/"

@@ -29,6 +29,11 @@ all_pairs, periodic or free boxes. Refused (`check_supported`): collisionless pa
 tree gravity, individual time steps, operators (cooling, star formation), the
 Cullen-Dehnen switch (it reads every listed candidate, which depends on where a list was
 rebuilt), frozen boundaries, cell lists.
+
+Several processes (after `jax.distributed.initialize`): the mesh takes an equal share of
+every process's devices and every process runs this host loop on the whole state; the
+sharded outputs it reads (slabs, fields, per-device flags and counts) are gathered
+(`jaxsph.multihost`), the replicated ones read locally.
 """
 
 from __future__ import annotations
@@ -45,7 +50,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from jaxsph import simulate
+from jaxsph import multihost, simulate
 from jaxsph.arrays import norm2
 from jaxsph.model import Model, _subset_counts_impl, gas_stage, padded_h
 from jaxsph.neighbours.base import NeighbourList, invalidate
@@ -61,7 +66,9 @@ SUPPORTED_SEARCHES = ("sorted_1d", "tree", "all_pairs")
 
 
 def resolve_devices(devices) -> int:
-    """Number of devices from `devices`: an int >= 1 or "all" (every local device)."""
+    """Number of devices from `devices`: an int >= 1 or "all" (every device JAX sees: with
+    several processes after `jax.distributed.initialize`, every process's). With P
+    processes the count must be a multiple of P (`multihost.mesh_devices`)."""
     available = len(jax.devices())
     if devices == "all":
         return available
@@ -70,10 +77,13 @@ def resolve_devices(devices) -> int:
     if not isinstance(devices, (int, np.integer)) or isinstance(devices, bool) or devices < 1:
         raise ValueError(f"devices must be an int >= 1 or 'all', got {devices!r}")
     if devices > available:
+        where = (f" across {jax.process_count()} processes" if multihost.several() else "")
         raise ValueError(
-            f"{devices} devices asked for but JAX sees {available} ({jax.devices()[0].platform}); "
-            "on CPU start Python with XLA_FLAGS=--xla_force_host_platform_device_count="
-            f"{devices} (set before jax is imported), or ask for --devices all")
+            f"{devices} devices asked for but JAX sees {available}{where} "
+            f"({jax.devices()[0].platform}); on CPU start Python with XLA_FLAGS="
+            f"--xla_force_host_platform_device_count={devices} (set before jax is imported; "
+            "with several processes: the devices of each), or ask for --devices all")
+    multihost.mesh_devices(int(devices))        # with several processes: an even share
     return int(devices)
 
 
@@ -425,7 +435,7 @@ class Engine:
 
     def __init__(self, model: Model, n_dev: int, headroom: float = HEADROOM):
         self.model, self.n_dev, self.headroom = model, n_dev, float(headroom)
-        self.mesh = Mesh(np.asarray(jax.devices()[:n_dev]), (AXIS,))
+        self.mesh = Mesh(np.asarray(multihost.mesh_devices(n_dev)), (AXIS,))
         self.sharded = NamedSharding(self.mesh, P(AXIS))
         self.replicated = NamedSharding(self.mesh, P())
         self._chunks, self._cache = {}, {}
@@ -446,6 +456,15 @@ class Engine:
         slab = jax.device_put(slab, jax.tree_util.tree_map(
             lambda x: self.sharded if np.ndim(x) else self.replicated, slab))
         return slab, jax.device_put(ids, self.sharded), bool(overflow)
+
+    def place(self, tree):
+        """With several processes: `tree` as global arrays on the mesh (leaves with a
+        leading axis sharded along it, scalars replicated), from the same value on every
+        process; the identity with one process (jit places the arguments itself)."""
+        if not multihost.several():
+            return tree
+        return jax.device_put(tree, jax.tree_util.tree_map(
+            lambda x: self.sharded if np.ndim(x) else self.replicated, tree))
 
     def _shard(self, fn, in_specs, out_specs):
         return jax.shard_map(fn, mesh=self.mesh, in_specs=in_specs, out_specs=out_specs,
@@ -483,10 +502,11 @@ class Engine:
             slab, ids, over = self.decompose(state, owned)
         halo = max(1, previous.halo if previous else 1)
         local, local_ids, counts = self.local_rows(slab, ids, halo)
-        need = max(int(np.max(np.asarray(counts))), int(halo_need))
+        need = max(int(np.max(multihost.to_host(counts))), int(halo_need))
         if need > halo:
             halo = max(halo, math.ceil(need * self.headroom * grow))
             local, local_ids, counts = self.local_rows(slab, ids, halo)
+        local = multihost.to_host(local)
         states = [jax.tree_util.tree_map(lambda x, d=d: np.asarray(x[d]), local)
                   for d in range(n_dev)]
         states = [s.replace(time=jnp.asarray(s.time)) for s in states]
@@ -504,6 +524,7 @@ class Engine:
                             ref_ids=jnp.asarray(local_ids),
                             did_overflow=jnp.zeros((n_dev,), bool),
                             halo_count=jnp.asarray(counts), halo=halo)
+        device = self.place(device)
         return ShardedList(owned=owned, halo=halo, device=device)
 
     def overflows(self, state, nb: ShardedList) -> bool:
@@ -548,8 +569,9 @@ class Engine:
             device = nb.device.replace(ids=jnp.asarray(ids).reshape(self.n_dev, nb.owned))
             fn = self._jit(("fields", nb.owned, nb.halo, jax.tree_util.tree_structure(
                 (slab, device))), lambda: self._fields_fn(slab, device, params))
-            fields, dt_max, over = fn(slab, device, params)
+            fields, dt_max, over = fn(slab, device, self.place(params))
             if not bool(over):
+                fields, ids, dt_max = multihost.to_local((fields, ids, dt_max))
                 return _unslab_fields_jit(fields, ids, state.n), dt_max
             nb = self.allocate(state, previous=nb, grow=1.5)
         raise RuntimeError("sharded fields: the halo or a list keeps overflowing")
@@ -580,6 +602,7 @@ class Engine:
             self._chunks[key] = simulate.CompiledChunk(jax.jit(self._shard(
                 body, (state_spec, P(AXIS), P(), P(), P()),
                 (state_spec, P(AXIS), P(), P(), P()))), slab.n)
+        params, target, floor = self.place((params, target, floor))
         return self._chunks[key](slab, device, params, target, floor)
 
 
@@ -596,7 +619,9 @@ _unslab_fields_jit = jax.jit(_unslab_fields, static_argnums=2)
 
 
 def unslab(slab, ids, n):
-    """Host: the global State in ID order; RuntimeError if a particle was lost or doubled."""
+    """Host: the global State in ID order (with several processes: on this process's
+    default device, gathered); RuntimeError if a particle was lost or doubled."""
+    slab, ids = multihost.to_local((slab, ids))
     state, copies = _unslab_jit(slab, ids, n)
     copies = np.asarray(copies)
     if not np.all(copies == 1):
@@ -629,14 +654,15 @@ class ShardStats:
 def _measure(stats: ShardStats, nb: ShardedList, state):
     dev = nb.device
     n_dev = stats.devices
-    counts = np.asarray(dev.halo_count)               # [n_dev src, n_dev dst]
+    counts, pairs, ids = multihost.to_host((dev.halo_count, dev.nbrs.count, dev.ids))
+    # counts: [n_dev src, n_dev dst]
     row = (2 * state.dim + 3 + sum(int(np.prod(v.shape[1:], dtype=int))
                                    for v in state.extra.values()))
     item = np.dtype(state.position.dtype).itemsize
     stats.owned, stats.halo = nb.owned, nb.halo
     stats.halo_sent = counts.tolist()
-    stats.local_pairs = np.asarray(dev.nbrs.count).tolist()
-    stats.owned_particles = np.sum(np.asarray(dev.ids) >= 0, axis=1).tolist()
+    stats.local_pairs = pairs.tolist()
+    stats.owned_particles = np.sum(ids >= 0, axis=1).tolist()
     # all_to_all moves every buffer slot; the off-diagonal ones cross devices.
     stats.bytes_per_evaluation = int(n_dev * (n_dev - 1) * nb.halo * (row * item + 4))
     stats.useful_bytes_per_evaluation = int(counts.sum() * (row * item + 4))
@@ -659,7 +685,8 @@ def run(model: Model, state, params, *, output_times: Sequence[float], devices=1
         config: dict | None = None):
     """`simulate.run` on `devices` devices (an int or "all"): same arguments, same
     RunResult, states and fields in particle-ID order (the single-device row order); the
-    result also has `shards` (ShardStats).
+    result also has `shards` (ShardStats). With several processes every process calls it
+    with the same arguments and gets the whole result.
 
     Args (beyond simulate.run's):
       initial_capacity: {"owned", "halo"} rows to start from (tests of the overflow path:
@@ -706,7 +733,7 @@ def run(model: Model, state, params, *, output_times: Sequence[float], devices=1
             if not over:
                 new_slab, new_device, taken, _, info = engine.chunk(
                     steps_per_chunk, integrator, slab, device, params, target, floor)
-                over = bool(np.any(np.asarray(new_device.did_overflow)))
+                over = bool(np.any(multihost.to_host(new_device.did_overflow)))
             if over:
                 reallocations += 1
                 retries += 1
@@ -716,7 +743,7 @@ def run(model: Model, state, params, *, output_times: Sequence[float], devices=1
                 # Sized for where the overflow happened (the halo counts of the failed
                 # evaluation), built at the chunk's start, where the redo begins.
                 need = 0 if new_device is None else int(
-                    np.max(np.asarray(new_device.halo_count)))
+                    np.max(multihost.to_host(new_device.halo_count)))
                 nbrs = engine.allocate(state, previous=nbrs, grow=simulate._grow(retries),
                                        halo_need=need)
                 continue

@@ -148,7 +148,8 @@ class SnapshotWriter:
     """`simulate.run(..., on_snapshot=SnapshotWriter(out, setup))`: writes
     `out/snapshot_<index>.hdf5` atomically, with `run_meta` in its `jaxsph` group; with
     files = k > 1 the set `out/snapshot_<index>.0.hdf5` ... `.{k-1}.hdf5`
-    (`io.write_snapshot(files=k)`: one file per device of a k-device run)."""
+    (`io.write_snapshot(files=k)`: one file per device of a k-device run). In a run across
+    several processes only process 0 writes (`multihost.is_writer`)."""
 
     out: str
     setup: object
@@ -163,6 +164,10 @@ class SnapshotWriter:
         self.files = snapshot_sets.check_files(self.files, int(self.setup.state.n))
 
     def __call__(self, index, state, fields, info):
+        from jaxsph import multihost
+
+        if not multihost.is_writer():
+            return      # a run across several processes: process 0 writes
         path = os.path.join(self.out, snapshot_name(index))
         write_run_snapshot(path, self.setup, state, fields,
                            run_meta(self.setup, info, self.params), files=self.files)

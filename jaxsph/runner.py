@@ -3,7 +3,9 @@
 `energies.csv` and its figures (self-gravitating scenes), and the scene's own report.
 
 `run_setup(setup, out)` runs any `Setup` (a registered scene's or one made with
-`jaxsph.problem.problem`); `run_plan` is the common path the command line uses too.
+`jaxsph.problem.problem`); `run_plan` is the common path the command line uses too. In a
+run across several processes (`jaxsph.multihost`) every process runs the plan and only
+process 0 writes files and prints the summary.
 """
 
 from __future__ import annotations
@@ -42,8 +44,9 @@ def run_plan(make_plan, out: str, *, restart_from: str | None = None, plot: bool
              files: int = 1) -> dict:
     """Build the plan (`make_plan()`, timed with the compilations) and run it into `out`
     (prepared by the caller) on `devices` devices (jaxsph.distributed when not 1), writing
-    each snapshot as `files` files; returns the summary."""
-    from jaxsph import runstats
+    each snapshot as `files` files; returns the summary (with several processes: written
+    by process 0 only, the others return it without the parts read from written files)."""
+    from jaxsph import multihost, runstats
     from jaxsph.analysis import FIELDS
 
     with runstats.CompileMonitor() as monitor:
@@ -66,12 +69,18 @@ def run_plan(make_plan, out: str, *, restart_from: str | None = None, plot: bool
         import dataclasses as _dc
 
         summary["devices"] = _dc.asdict(shards)
+    if multihost.several():
+        import jax
+
+        summary["processes"] = jax.process_count()
     if result.timesteps is not None:
         # Individual steps: rate evaluations of single particles, and what the global
         # step at the smallest bin would have cost (timesteps.IndividualStats).
         summary["particle_updates"] = result.timesteps.particle_updates
         summary["global_step_particle_updates"] = result.timesteps.global_step_particle_updates
         summary["class_substeps"] = result.timesteps.class_substeps
+    if not multihost.is_writer():
+        return summary      # process 0 prints and writes the run's files
     print(f"{setup.name}: {setup.state.n} particles, {result.steps} steps, "
           f"{monitor.wall_s:.2f} s wall ({monitor.compiles} compilations, "
           f"{monitor.cache_hits} from the cache, {monitor.compile_s:.1f} s); "
@@ -125,7 +134,7 @@ def _run(plan, out, *, restart_from=None, progress=None, devices=1, files=1):
     """Write initial.hdf5 (fresh runs), run, collect L1 rows; (result, table, writer)."""
     import numpy as np
 
-    from jaxsph import restart, simulate
+    from jaxsph import multihost, restart, simulate
     from jaxsph.analysis import FIELDS, l1_errors
 
     setup, config = plan.setup, plan.setup.config
@@ -147,13 +156,15 @@ def _run(plan, out, *, restart_from=None, progress=None, devices=1, files=1):
     if "gravity" in setup.params:
         from jaxsph.diagnostics import CSVWriter
 
-        # Energies and momentum every chunk, next to the snapshots. A collapse changes
-        # the neighbour numbers all the time: allow many re-allocations.
-        writer = CSVWriter(os.path.join(out, "energies.csv"), setup.params,
-                           potential_energy=setup.potential_energy)
-        writer.write(plan.state, plan.run_kwargs.get("start_step", 0))
-        extra = {"on_chunk": writer, "max_reallocations": 400, "reallocate_at_outputs": False}
-    if not restart_from:
+        # Energies and momentum every chunk, next to the snapshots (process 0 only). A
+        # collapse changes the neighbour numbers all the time: allow many re-allocations.
+        extra = {"max_reallocations": 400, "reallocate_at_outputs": False}
+        if multihost.is_writer():
+            writer = CSVWriter(os.path.join(out, "energies.csv"), setup.params,
+                               potential_energy=setup.potential_energy)
+            writer.write(plan.state, plan.run_kwargs.get("start_step", 0))
+            extra["on_chunk"] = writer
+    if not restart_from and multihost.is_writer():
         # The t = 0 state with its fields (density, pressure, solved h), e.g. the Evrard
         # profiles at t/t_ff = 0. A restart point too: `--restart initial.hdf5` repeats
         # the run from its start (output index -1: the first output is snapshot_000).
