@@ -32,6 +32,8 @@ CASES = {
     "sod-equal-spacing": ("sod", {"switch": "none", "resolution": "200",
                                   "setup": "equal-spacing", "t_end": "0.01"}),
     "sedov3d": ("sedov", {"n": "12", "outputs": "1", "radius": "0.1"}),
+    # direct-sum gravity sharded: each device gathers every device's positions and masses
+    "evrard": ("evrard", {"n": "512", "t_end": "0.1"}),
 }
 
 
@@ -44,6 +46,7 @@ def ratio(values):
 
 def balance_case(name, devices):
     import jax
+    import numpy as np
 
     jax.config.update("jax_enable_x64", True)
     from jaxsph import distributed
@@ -69,9 +72,13 @@ def balance_case(name, devices):
                      "useful_bytes_per_step": 2 * h["useful_bytes_per_evaluation"],
                      "owned_particles": h["owned_particles"], "local_rows": h["local_rows"],
                      "local_pairs": h["local_pairs"]})
+    gather = 0
+    if "gravity" in setup.params:      # all_gather of (position, mass) per rate evaluation
+        item = np.dtype(setup.state.position.dtype).itemsize
+        gather = devices * (devices - 1) * stats.owned * (setup.state.dim + 1) * item
     return {"case": name, "scene": scene_name, "set": sets, "n": int(setup.state.n),
             "devices": devices, "steps": res.steps, "reallocations": res.reallocations,
-            "wall_s": wall, "chunks": rows}
+            "wall_s": wall, "gravity_gather_bytes_per_step": 2 * gather, "chunks": rows}
 
 
 def scaling(max_devices, n_side):
@@ -109,6 +116,8 @@ def scaling(max_devices, n_side):
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--case", choices=tuple(CASES))
+    parser.add_argument("--only", nargs="*", choices=tuple(CASES),
+                        help="run these cases, keep the others' results from the json")
     parser.add_argument("--devices", type=int, nargs="+", default=[4, 8])
     parser.add_argument("--scaling", action="store_true")
     parser.add_argument("--n-side", type=int, default=64)
@@ -123,8 +132,11 @@ def main():
     if args.case:          # child process: one case, devices already set in XLA_FLAGS
         print("RESULT " + json.dumps([balance_case(args.case, d) for d in args.devices]))
         return
-    results = []
-    for case in CASES:
+    results, path = [], os.path.join(RESULTS, "dist_balance.json")
+    if args.only and os.path.exists(path):
+        with open(path) as f:
+            results = [r for r in json.load(f) if r["case"] not in args.only]
+    for case in args.only or CASES:
         env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count="
                f"{max(args.devices)}", "PYTHONPATH": os.path.dirname(HERE)}
         proc = subprocess.run([sys.executable, __file__, "--case", case, "--devices",
@@ -168,9 +180,27 @@ def write_md(results):
             f"(worst {worst['max']('local_pairs_max_over_mean'):.3f}) | "
             f"{max(last['halo_rows_received'])} | {last['bytes_per_step']:,} | "
             f"{last['useful_bytes_per_step']:,} | {r['reallocations']} |")
+    grav = [r for r in results if r.get("gravity_gather_bytes_per_step")]
+    if grav:
+        lines += ["", "Direct-sum gravity (Term.long_range): every device all-gathers every "
+                  "device's owned positions and masses at each rate evaluation; bytes per step "
+                  "received across devices (2 evaluations): " + "; ".join(
+                      f"{r['case']} on {r['devices']}: {r['gravity_gather_bytes_per_step']:,}"
+                      for r in grav) + "."]
     lines += ["", "Halo depth is two search radii of the largest h (exact for the terms "
               "supported), so in small runs most particles are halo somewhere: local rows "
-              "per device exceed the owned ones several times. See jaxsph/distributed.py.", ""]
+              "per device exceed the owned ones several times. See jaxsph/distributed.py.",
+              "Notes: the machine is shared: only counts are reported here, no timings. "
+              "Sedov 3D at n = 12: the halo reach (2 x 2.5 h = 0.42 of the unit box) covers "
+              "the whole box from every domain, so every device evaluates all 1728 particles "
+              "(local rows / owned = number of devices): no work is saved at this size; the "
+              "halo depth (two radii, for exactness with the switches' velocity gradients) is "
+              "the cost to cut next (one radius plus a second exchange of the halo's fields). "
+              "Evrard at N = 512 likewise: every device holds the whole sphere as owned + halo "
+              "for its SPH part (its gravity is split: N / n_dev targets each). Sod (equal "
+              "mass): the device holding the sparse right state takes every particle as halo "
+              "(its h is 8x larger); equal spacing: 1.01. Segments are cut by equal particle "
+              "count, not weighted by pairs.", ""]
     with open(os.path.join(RESULTS, "dist_balance.md"), "w") as f:
         f.write("\n".join(lines))
 
