@@ -4,8 +4,10 @@ Runs the pair-engine benchmark (bench_engine: 3D lattice, Sedov, Evrard-like; fl
 float64) in this process, checks that a jitted chunk of steps makes no host transfers
 (`jax.transfer_guard("disallow")`), a short Evrard N = 4096 run, and `sedov --set n=64`
 (262,144 particles) to the time where the exact shock radius is 0.3 with its measured
-radius and peak density. Writes experiments/results/gpu_check.json (only from a real
-device run; `--quick` on a CPU writes nothing under results/).
+radius and peak density; with several devices visible, the strong- and weak-scaling sweep of
+`dist_balance.scaling` (Sedov 3D, 1, 2, 4, ... devices). Writes
+experiments/results/gpu_check.json (only from a real device run; `--quick` on a CPU writes
+nothing under results/).
 
 On a GPU:  JAX_PLATFORMS=cuda python experiments/gpu_check.py
 On a CPU, for testing:  python experiments/gpu_check.py --quick
@@ -28,6 +30,7 @@ import jax.numpy as jnp  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bench_engine  # noqa: E402
 import bench_scaling  # noqa: E402
+import dist_balance  # noqa: E402
 
 RESULTS = bench_scaling.RESULTS
 
@@ -126,6 +129,11 @@ def main(argv=None):
     except Exception as err:
         out["sedov"] = {"error": f"{type(err).__name__}: {str(err)[:300]}"}
     print(json.dumps(out["sedov"]), flush=True)
+    if len(jax.devices()) > 1:      # issue 18: strong and weak scaling of Sedov 3D
+        try:
+            out["scaling"] = dist_balance.scaling(len(jax.devices()), 8 if args.quick else 64)
+        except Exception as err:
+            out["scaling"] = {"error": f"{type(err).__name__}: {str(err)[:300]}"}
     if device.platform != "cpu":
         os.makedirs(RESULTS, exist_ok=True)
         with open(os.path.join(RESULTS, "gpu_check.json"), "w") as f:
