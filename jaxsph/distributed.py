@@ -55,7 +55,7 @@ from jaxsph.arrays import norm2
 from jaxsph.model import Model, _subset_counts_impl, gas_stage, padded_h
 from jaxsph.neighbours.base import NeighbourList, invalidate
 from jaxsph.neighbours.tree import morton_code
-from jaxsph.physics.term import ALL, compose
+from jaxsph.physics.term import ALL, split_long_range
 from jaxsph.state import Fields, Rates, State
 
 AXIS = "devices"
@@ -325,16 +325,6 @@ def _pad_fields(fields: Fields, real):
                   omega=jnp.where(real, fields.omega, one))
 
 
-def split_terms(term):
-    """(short, long): the composition of `term`'s parts without a long-range sum (they need
-    only the halo) and the parts with one (Term.long_range: every particle's sources)."""
-    parts = term.parts or (term,)
-    long = tuple(t for t in parts if t.long_range is not None)
-    if not long:
-        return term, ()
-    return compose(*[t for t in parts if t.long_range is None]), long
-
-
 def gathered_sources(own: State, real):
     """Per device: every device's owned rows [n_dev * owned] (all_gather), padding rows
     with mass 0, as a State of sources for Term.long_range (position and mass only)."""
@@ -358,7 +348,7 @@ def evaluate_device(model: Model, n_dev: int, own: State, dl: DeviceList, params
     nbrs = jax.lax.cond(changed, invalidate, lambda nb: nb, nbrs)
     fields, force, nbrs = gas_stage(model, local, nbrs, params, real=real)
     term_state = padded_h(local, real)
-    short, long = split_terms(model.term)
+    short, long = split_long_range(model.term)
     rates = short.rates(term_state, fields, force, params)
     limits = short.dt_limits(term_state, fields, force, params) or {}
     blind = [k for k in limits if k.startswith("term ")]

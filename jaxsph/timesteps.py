@@ -59,9 +59,9 @@ from jaxsph.density import fields_from_density
 from jaxsph.model import Model
 from jaxsph.neighbours import make_pairs
 from jaxsph.physics import gravity
+from jaxsph.physics import term as term_
 from jaxsph.physics.common import within_support
 from jaxsph.physics.switches import velocity_gradients
-from jaxsph.physics.term import compose
 from jaxsph.state import Fields, Rates, integrated
 
 LEVELS = 29                 # ticks per output interval: 2^29 (int32 sums stay below 2^31)
@@ -145,12 +145,10 @@ def split_long_range(model: Model, state, params):
     direct-sum gravity) and those parts, when they can be evaluated at a subset of the
     particles (a State whose softening is one number: per-type softenings are per block,
     which a gathered subset does not keep); else (model.term, ())."""
-    parts = model.term.parts or (model.term,)
-    long = tuple(t for t in parts if t.long_range is not None)
-    if not long or (state.counts is not None and "gravity" in params and jnp.ndim(
-            gravity.particle_softening(state, params))):
+    if state.counts is not None and "gravity" in params and jnp.ndim(
+            gravity.particle_softening(state, params)):
         return model.term, ()
-    return compose(*[t for t in parts if t.long_range is None]), long
+    return term_.split_long_range(model.term)
 
 
 def long_range_at(long, state, params, active, capacity_a: int):

@@ -73,6 +73,16 @@ def limited_term(name: str, rates: Callable, dt_limits: Callable, **fields) -> T
     return Term(name, rates, max_dt, dt_limits, **fields)
 
 
+def split_long_range(term: Term):
+    """(short, long): the composition of `term`'s parts without a long-range sum and the
+    parts with one (Term.long_range); (term, ()) when it has none."""
+    parts = term.parts or (term,)
+    long = tuple(t for t in parts if t.long_range is not None)
+    if not long:
+        return term, ()
+    return compose(*[t for t in parts if t.long_range is None]), long
+
+
 def _view(term, state, fields):
     """(state, fields, n_rows) the term sees: the gas block for a "gas" term of a State with
     collisionless blocks (None when there is no gas), else everything."""
