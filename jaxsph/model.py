@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from jaxsph.kernels import Kernel
 from jaxsph.neighbours import NeighbourList, Search, make_pairs
-from jaxsph.neighbours.base import pair_capacity
+from jaxsph.neighbours.base import grown_capacity
 from jaxsph.physics.common import within_support
 from jaxsph.physics.term import Term, compose
 from jaxsph.space import Box, from_box
@@ -135,13 +135,7 @@ class Model:
         caps = []
         for count, old in ((count_gather, getattr(previous, "gather_capacity", None)),
                            (count_force, getattr(previous, "force_capacity", None))):
-            cap = pair_capacity(count, SUBSET_HEADROOM * grow)
-            if old and cap > old:
-                # A capacity that has to grow grows further (amortised, like a vector's
-                # doubling): a count that keeps rising (the force pairs as a shock forms)
-                # then recompiles the step O(log) times, not at every output.
-                cap = pair_capacity(count, SUBSET_HEADROOM * SUBSET_GROWTH * grow)
-            caps.append(min(nbrs.capacity, max(cap, old or 0)))
+            caps.append(min(nbrs.capacity, grown_capacity(count, SUBSET_HEADROOM * grow, old)))
         # The force pairs are compacted from the gather pairs: more slots than those hold
         # would only ever be padding.
         caps[1] = min(caps[1], caps[0])
@@ -149,7 +143,6 @@ class Model:
 
 
 SUBSET_HEADROOM = 1.3
-SUBSET_GROWTH = 1.25
 # Below this many candidate slots (a 1D tube of < 10^3 particles) the list is evaluated
 # uncompacted: there compacting gains nothing per step (measured), and the subsets'
 # capacities, which follow the pair counts (h solved at the start, a shock forming), would

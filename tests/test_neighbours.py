@@ -234,6 +234,45 @@ def test_reallocation_with_previous_never_shrinks_capacities():
     assert s1.allocate(jnp.asarray(x1), 0.02, previous=wide1).capacity == wide1.capacity
 
 
+def test_grown_capacity_buckets_and_grows_geometrically():
+    """A fresh capacity is the wanted slots rounded up to a 2^(1/4) bucket; one that must
+    grow past the old grows 1.25x more, so a count rising 1 % per re-allocation (a shock
+    forming) changes the static shapes O(log) times, never overflows, and wastes at most
+    1.25 x 2^(1/4) of the wanted slots."""
+    from jaxsph.neighbours.base import CAPACITY_GROWTH, grown_capacity
+    for want in (1, 7, 100, 1000, 12345):
+        cap = grown_capacity(want, 1.0)
+        assert want <= cap <= 2.0**0.25 * want + 1
+    assert grown_capacity(900, 1.0, old=1000) == 1000
+    old, changes, count = None, 0, 1000.0
+    for _ in range(232):                  # 1000 -> 10^4 in 1 % steps
+        cap = grown_capacity(int(count), 1.3, old)
+        assert 1.3 * int(count) <= cap <= 1.3 * CAPACITY_GROWTH * 2.0**0.25 * count + 1
+        changes += old is not None and cap != old
+        old, count = cap, count * 1.01
+    assert changes <= 12                  # log(10) / log(1.25) = 10.3; one per step before
+
+
+def test_tree_reallocations_with_slowly_growing_pairs_keep_their_shapes():
+    """Re-allocating with `previous` as the pairs grow 3 % at a time (the run loop at each
+    output of a forming shock) keeps the static shapes (capacities, level capacities) of
+    the list for most steps, so the step is not recompiled each time; every list is exact.
+    (Before level capacities were grown geometrically: 8 distinct shapes in these 10.)"""
+    box = Box((0.0,) * 3, (1.0,) * 3, True)
+    n = 2000
+    x = uniform(n, 3, seed=9)
+    search = tree(box)
+    nbrs, shapes = None, set()
+    for step in range(10):
+        h = np.full(n, 0.04 * 1.01**step)           # 3 % more pairs per step
+        nbrs = search.allocate(jnp.asarray(x), 2 * h.max(), smoothing_length=jnp.asarray(h),
+                               previous=nbrs)
+        assert list_pairs(nbrs, x, 2 * h, box) == brute_pairs(x, 2 * h, box)
+        shapes.add((nbrs.capacity, nbrs.inner.levels, nbrs.inner.level_capacity,
+                    nbrs.inner.chunk))
+    assert len(shapes) <= 3
+
+
 def test_sorted_1d_overflow_is_flagged():
     box = Box((-1.0,), (1.0,), True)
     x = np.linspace(-1, 1, 400, endpoint=False)[:, None]

@@ -104,16 +104,30 @@ def compact(rows, keep, capacity: int):
     return i, j, count.astype(jnp.int32), count > capacity
 
 
+CAPACITY_GROWTH = 1.25
+
+
+def grown_capacity(count: int, multiplier: float, old: int | None = None) -> int:
+    """Host: slots for `count` items with head-room `multiplier`, rounded up to a geometric
+    bucket (powers of 2^(1/4)) and never below `old` (the capacity being replaced). A
+    capacity that has to grow past `old` grows CAPACITY_GROWTH further (amortised, as a
+    vector doubles): a count that keeps rising (pairs while a shock forms, tree node pairs
+    while a cloud is shredded) then changes the static shapes, and recompiles the step,
+    O(log) times in a run instead of at every re-allocation."""
+    def bucket(want):
+        want = max(1, math.ceil(want))
+        return max(want, math.ceil(2.0 ** (math.ceil(4.0 * math.log2(want)) / 4.0)))
+
+    want = count * multiplier
+    if old:
+        return int(old if want <= old else bucket(want * CAPACITY_GROWTH))
+    return int(bucket(want))
+
+
 def pair_capacity(count: int, multiplier: float, previous=None) -> int:
-    """Host: slots for `count` candidate pairs with head-room, never below `previous`'s,
-    rounded up to a geometric bucket (powers of 2^(1/4)) so that a long run whose pair count
-    drifts recompiles only when it crosses a bucket."""
-    want = max(1, math.ceil(count * multiplier))
-    bucket = 2.0 ** (math.ceil(4.0 * math.log2(want)) / 4.0)
-    p = max(want, math.ceil(bucket))
-    if previous is not None:
-        p = max(p, previous.capacity)
-    return int(p)
+    """Host: pair slots for `count` candidate pairs (`grown_capacity`), never below the
+    capacity of `previous` (the list being replaced)."""
+    return grown_capacity(count, multiplier, None if previous is None else previous.capacity)
 
 
 class Search(NamedTuple):

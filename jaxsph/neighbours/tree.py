@@ -26,7 +26,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph.arrays import norm2
-from jaxsph.neighbours.base import NeighbourList, Search, like, max_displacement, pair_capacity
+from jaxsph.neighbours.base import (
+    NeighbourList,
+    Search,
+    grown_capacity,
+    like,
+    max_displacement,
+    pair_capacity,
+)
 from jaxsph.space import Box, from_box
 
 
@@ -393,11 +400,15 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
         real = real & (np.asarray(built)[safe] > 0)
         pos_s, rad_s = np.asarray(position)[safe], np.where(real, np.asarray(built)[safe], 0.0)
         pairs, counts = measure_walk(node_levels(pos_s, rad_s, real, levels, np))
-        level_capacity = [min(4**lev, max(8, math.ceil(c * mult)))
-                          for lev, c in zip(schedule(levels), counts)]
+        # Node pairs kept per level: bucketed and grown geometrically past the list this
+        # one replaces (base.grown_capacity), so that a count creeping up over a run does
+        # not recompile the step at every re-allocation.
+        same = old is not None and old.levels == levels
+        olds = old.level_capacity if same else (None,) * len(counts)
+        level_capacity = [min(4**lev, max(8, grown_capacity(c, mult, o)))
+                          for lev, c, o in zip(schedule(levels), counts, olds)]
         chunk = max(1, min(64, pairs.shape[0]))
-        if old is not None and old.levels == levels:
-            level_capacity = [max(c, o) for c, o in zip(level_capacity, old.level_capacity)]
+        if same:
             chunk = max(chunk, old.chunk)
         # the leaf pairs are processed in chunks of `chunk`
         level_capacity[-1] = -(-level_capacity[-1] // chunk) * chunk
