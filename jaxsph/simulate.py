@@ -579,12 +579,20 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
                     # it at the chunk's start, where the redo begins: the overflowed chunk's
                     # end state was computed from a truncated list and may hold garbage
                     # (NaN), and a list whose reference positions are NaN never goes stale.
+                    # A uniform-radius search needs one radius for the whole chunk; a
+                    # variable-h search (the tree) scales it by h_i / max(h) of the state
+                    # it is built at, so each state gets its own radius (the larger one
+                    # would widen every particle's reach: 2.1x the candidate pairs at the
+                    # chunk start of an Evrard run, kept by every later list).
                     radius = max(float(model.radius(state)), float(model.radius(new_state)))
-                    sized = nbrs
+                    sized, start_radius = nbrs, radius
                     # Only searches that take `previous` (variable_h) can use the sizing.
-                    if model.search.variable_h and bool(_finite(new_state)):
-                        sized = _reallocate(model, new_state, radius, retries, nbrs)
-                    nbrs = _reallocate(model, state, radius, retries, sized)
+                    if model.search.variable_h:
+                        start_radius = float(model.radius(state))
+                        if bool(_finite(new_state)):
+                            sized = _reallocate(model, new_state,
+                                                float(model.radius(new_state)), retries, nbrs)
+                    nbrs = _reallocate(model, state, start_radius, retries, sized)
                     continue
                 retries = 0
                 steps += int(taken)
