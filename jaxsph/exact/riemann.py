@@ -19,6 +19,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 __all__ = ["RiemannState", "sample", "star_state"]
@@ -203,8 +204,19 @@ def sample(x, t, *, left, right, gamma, x0=0.0, iterations=30):
       rarefaction tails whose speeds are S*_L = uL + 2aL/(g-1) and
       S*_R = uR - 2aR/(g-1).
     """
-    # One compiled program per shape (eagerly, each of the ~60 operations compiles alone).
-    return _sample(x, t, left, right, gamma, x0, iterations)
+    # One compiled program per shape (eagerly, each of the ~60 operations compiles alone);
+    # a 1D x is padded to a bucket (a power of two, at least SAMPLE_BUCKET points), so the
+    # error table at the particles and the figure's grid share one compilation.
+    if np.ndim(x) != 1:
+        return _sample(x, t, left, right, gamma, x0, iterations)
+    n = np.shape(x)[0]
+    size = max(SAMPLE_BUCKET, 1 << max(0, n - 1).bit_length())
+    padded = jnp.pad(jnp.asarray(x), (0, size - n), mode="edge") if n else jnp.zeros(size)
+    out = _sample(padded, t, left, right, gamma, x0, iterations)
+    return {k: v[:n] for k, v in out.items()}
+
+
+SAMPLE_BUCKET = 2048
 
 
 @functools.partial(jax.jit, static_argnames="iterations")
