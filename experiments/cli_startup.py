@@ -1,12 +1,13 @@
 """Process wall time of `jaxsph run sod` (the README's first command) on a first run (empty
 compilation cache) and a second run (the cache the first one filled), pinned to one core.
 
-Each run is a fresh process: `taskset -c CORE python -m jaxsph.cli run sod --no-plot
---out TMP [--compile-cache]` with JAXSPH_CACHE_DIR pointing at a new folder, timed from outside; the run's
+Each run is a fresh process: `taskset -c CORE python -m jaxsph.cli run sod
+--out TMP [--compile-cache]` (the README's command, figure included; `--no-plot` leaves
+the figure out) with JAXSPH_CACHE_DIR pointing at a new folder, timed from outside; the run's
 own summary.json gives the compilations, cache hits and compile seconds. Writes
 experiments/results/cli_startup.{md,json}.
 
-    python experiments/cli_startup.py [--core 1] [--repeats 1] [--scene sod]
+    python experiments/cli_startup.py [--core 1] [--repeats 1] [--scene sod] [--no-plot]
 """
 
 from __future__ import annotations
@@ -23,11 +24,11 @@ import time
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 
 
-def one_run(scene, cache, out, core, no_cache=False):
+def one_run(scene, cache, out, core, no_cache=False, plot=True):
     env = dict(os.environ, JAXSPH_CACHE_DIR=cache)
     cmd = (["taskset", "-c", str(core)] if shutil.which("taskset") else []) + [
-        sys.executable, "-m", "jaxsph.cli", "run", scene, "--no-plot", "--no-progress",
-        "--out", out] + (["--no-compile-cache"] if no_cache else ["--compile-cache"])
+        sys.executable, "-m", "jaxsph.cli", "run", scene, "--no-progress",
+        "--out", out] + ([] if plot else ["--no-plot"]) + (["--no-compile-cache"] if no_cache else ["--compile-cache"])
     load = os.getloadavg()[0]
     start = time.perf_counter()
     done = subprocess.run(cmd, env=env, capture_output=True, text=True)
@@ -46,6 +47,7 @@ def main(argv=None):
     parser.add_argument("--core", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--scene", default="sod")
+    parser.add_argument("--no-plot", action="store_true", help="leave the figure out")
     args = parser.parse_args(argv)
     rows = []
     for rep in range(args.repeats):
@@ -55,15 +57,17 @@ def main(argv=None):
                                 ("no cache (--no-compile-cache)", True)):
             out = os.path.join(tmp, label.split()[0])
             row = {"repeat": rep, "run": label, **one_run(args.scene, cache, out, args.core,
-                                                          no_cache)}
+                                                          no_cache, not args.no_plot)}
             print(json.dumps(row), flush=True)
             rows.append(row)
         shutil.rmtree(tmp, ignore_errors=True)
     os.makedirs(RESULTS, exist_ok=True)
     meta = {"scene": args.scene, "core": args.core, "cpu_count": os.cpu_count(),
             "python": sys.version.split()[0], "command": f"taskset -c {args.core} python -m "
-            f"jaxsph.cli run {args.scene} --no-plot --no-progress --out DIR"}
-    with open(os.path.join(RESULTS, "cli_startup.json"), "w") as f:
+            f"jaxsph.cli run {args.scene} --no-progress --out DIR"
+            + (" --no-plot" if args.no_plot else "")}
+    name = "cli_startup_no_plot" if args.no_plot else "cli_startup"
+    with open(os.path.join(RESULTS, f"{name}.json"), "w") as f:
         json.dump({"meta": meta, "rows": rows}, f, indent=2)
     lines = [f"# `jaxsph run {args.scene}`: first and second run (persistent compilation cache)",
              "", f"`python experiments/cli_startup.py` -- each run a fresh process, "
@@ -80,7 +84,10 @@ def main(argv=None):
         lines.append(f"| {r['run']} | {r['process_wall_s']:.1f} | {r['wall_s']:.1f} | "
                      f"{r['compiles']} | {r['compile_cache_hits']} | {r['compile_s']:.1f} | "
                      f"{r['steps']} | {r['load_1min_before']:.2f} |")
-    with open(os.path.join(RESULTS, "cli_startup.md"), "w") as f:
+    notes = os.path.join(RESULTS, f"{name}_notes.md")
+    if os.path.exists(notes):
+        lines += ["", open(notes).read().strip()]
+    with open(os.path.join(RESULTS, f"{name}.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
 
 
