@@ -28,11 +28,17 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxsph.exact.godunov import advance, conserved, primitive  # noqa: E402
-from jaxsph.scenes.kelvin_helmholtz import AMPLITUDE, PRESSURE, mode_amplitude, profiles  # noqa: E402,E501
+from jaxsph.scenes.kelvin_helmholtz import (  # noqa: E402
+    AMPLITUDE,
+    PRESSURE,
+    SCENES,
+    mode_amplitude,
+    profiles,
+)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, "results")
-GAMMA = 5.0 / 3.0
+GAMMA = SCENES["kelvin-helmholtz"].resolve()["gamma"]      # the scene's default
 TIMES = tuple(round(0.05 * k, 10) for k in range(31))     # 0, 0.05, ..., 1.5
 
 
