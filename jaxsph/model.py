@@ -135,7 +135,7 @@ class Model:
         caps = []
         for count, old in ((count_gather, getattr(previous, "gather_capacity", None)),
                            (count_force, getattr(previous, "force_capacity", None))):
-            caps.append(min(nbrs.capacity, grown_capacity(count, SUBSET_HEADROOM * grow, old)))
+            caps.append(min(nbrs.capacity, grown_capacity(count, SUBSET_HEADROOM, old, grow)))
         # The force pairs are compacted from the gather pairs: more slots than those hold
         # would only ever be padding.
         caps[1] = min(caps[1], caps[0])

@@ -236,7 +236,7 @@ def test_reallocation_with_previous_never_shrinks_capacities():
 
 def test_grown_capacity_buckets_and_grows_geometrically():
     """A fresh capacity is the wanted slots rounded up to a 2^(1/4) bucket; one that must
-    grow past the old grows 1.25x more, so a count rising 1 % per re-allocation (a shock
+    grow past the old grows 1.25x more (or by a retry's larger head-room), so a count rising 1 % per re-allocation (a shock
     forming) changes the static shapes O(log) times, never overflows, and wastes at most
     1.25 x 2^(1/4) of the wanted slots."""
     from jaxsph.neighbours.base import CAPACITY_GROWTH, grown_capacity
@@ -244,6 +244,9 @@ def test_grown_capacity_buckets_and_grows_geometrically():
         cap = grown_capacity(want, 1.0)
         assert want <= cap <= 2.0**0.25 * want + 1
     assert grown_capacity(900, 1.0, old=1000) == 1000
+    # a retry's head-room (grow 1.5 after an overflow) replaces the amortised 1.25x, it does
+    # not compound with it (1.5 x 1.25 would give 2048 here)
+    assert 1500 <= grown_capacity(1000, 1.0, old=1000, grow=1.5) <= 1.5 * 2.0**0.25 * 1000
     old, changes, count = None, 0, 1000.0
     for _ in range(232):                  # 1000 -> 10^4 in 1 % steps
         cap = grown_capacity(int(count), 1.3, old)

@@ -107,27 +107,33 @@ def compact(rows, keep, capacity: int):
 CAPACITY_GROWTH = 1.25
 
 
-def grown_capacity(count: int, multiplier: float, old: int | None = None) -> int:
-    """Host: slots for `count` items with head-room `multiplier`, rounded up to a geometric
-    bucket (powers of 2^(1/4)) and never below `old` (the capacity being replaced). A
-    capacity that has to grow past `old` grows CAPACITY_GROWTH further (amortised, as a
-    vector doubles): a count that keeps rising (pairs while a shock forms, tree node pairs
-    while a cloud is shredded) then changes the static shapes, and recompiles the step,
-    O(log) times in a run instead of at every re-allocation."""
+def grown_capacity(count: int, headroom: float, old: int | None = None,
+                   grow: float = 1.0) -> int:
+    """Host: slots for `count` items with head-room `headroom` x `grow`, rounded up to a
+    geometric bucket (powers of 2^(1/4)) and never below `old` (the capacity being
+    replaced). A capacity that has to grow past `old` grows by at least CAPACITY_GROWTH
+    beyond `headroom` (amortised, as a vector doubles): a count that keeps rising (pairs
+    while a shock forms, tree node pairs while a cloud is shredded) then changes the static
+    shapes, and recompiles the step, O(log) times in a run instead of at every
+    re-allocation. `grow` is the run loop's extra head-room after an overflow (1.5 per
+    retry); it replaces the amortised growth instead of compounding with it."""
     def bucket(want):
         want = max(1, math.ceil(want))
         return max(want, math.ceil(2.0 ** (math.ceil(4.0 * math.log2(want)) / 4.0)))
 
-    want = count * multiplier
+    want = count * headroom * grow
     if old:
-        return int(old if want <= old else bucket(want * CAPACITY_GROWTH))
+        if want <= old:
+            return int(old)
+        return int(bucket(count * headroom * max(grow, CAPACITY_GROWTH)))
     return int(bucket(want))
 
 
-def pair_capacity(count: int, multiplier: float, previous=None) -> int:
+def pair_capacity(count: int, headroom: float, previous=None, grow: float = 1.0) -> int:
     """Host: pair slots for `count` candidate pairs (`grown_capacity`), never below the
     capacity of `previous` (the list being replaced)."""
-    return grown_capacity(count, multiplier, None if previous is None else previous.capacity)
+    return grown_capacity(count, headroom, None if previous is None else previous.capacity,
+                          grow)
 
 
 class Search(NamedTuple):

@@ -58,7 +58,7 @@ def cell_list(box: Box, *, skin: float = 0.25, capacity_multiplier: float = 1.25
         lower_arr = jnp.asarray(lower, position.dtype)
         inner = neighbour_fn.allocate(position - lower_arr)
         n = position.shape[0]
-        capacity = pair_capacity(int(jnp.sum(inner.idx < n)), capacity_multiplier * grow)
+        capacity = pair_capacity(int(jnp.sum(inner.idx < n)), capacity_multiplier, grow=grow)
         i, j, count, full = compact(inner.idx, inner.idx < n, capacity)
         return NeighbourList(i=i, j=j, count=count,
                              did_overflow=jnp.asarray(inner.did_buffer_overflow) | full,

@@ -145,7 +145,7 @@ def sorted_1d(box: Box, *, skin: float = 0.25, capacity_multiplier: float = 1.25
             raise ValueError("interaction radius exceeds half the periodic box; enlarge the box")
         radius = jnp.asarray(radius, position.dtype)
         count = int(count_jit(position, radius, w))
-        capacity = pair_capacity(count, capacity_multiplier * grow, previous)
+        capacity = pair_capacity(count, capacity_multiplier, previous, grow)
         return build_jit(position, radius, w, capacity)
 
     def update(position, radius, nbrs, smoothing_length=None):

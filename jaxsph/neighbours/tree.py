@@ -405,7 +405,7 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
         # not recompile the step at every re-allocation.
         same = old is not None and old.levels == levels
         olds = old.level_capacity if same else (None,) * len(counts)
-        level_capacity = [min(4**lev, max(8, grown_capacity(c, mult, o)))
+        level_capacity = [min(4**lev, max(8, grown_capacity(c, capacity_multiplier, o, grow)))
                           for lev, c, o in zip(schedule(levels), counts, olds)]
         chunk = max(1, min(64, pairs.shape[0]))
         if same:
@@ -415,7 +415,7 @@ def tree(box: Box, *, skin: float = 0.2, capacity_multiplier: float = 1.25,
         data = TreeData(reference_radius=built, level_capacity=tuple(level_capacity),
                         block_size=B, levels=levels, chunk=chunk)
         cand, total, overflow = candidates_jit(position, built, data)
-        capacity = pair_capacity(int(jnp.sum(total)), mult, previous)
+        capacity = pair_capacity(int(jnp.sum(total)), capacity_multiplier, previous, grow)
         i, j, count, full = pairs_jit(cand, total, n, capacity, chunk)
         return NeighbourList(
             i=i, j=j, count=count, did_overflow=overflow | full,
