@@ -579,20 +579,23 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
                     # it at the chunk's start, where the redo begins: the overflowed chunk's
                     # end state was computed from a truncated list and may hold garbage
                     # (NaN), and a list whose reference positions are NaN never goes stale.
-                    # A uniform-radius search needs one radius for the whole chunk; a
-                    # variable-h search (the tree) scales it by h_i / max(h) of the state
-                    # it is built at, so each state gets its own radius (the larger one
-                    # would widen every particle's reach: 2.1x the candidate pairs at the
-                    # chunk start of an Evrard run, kept by every later list).
-                    radius = max(float(model.radius(state)), float(model.radius(new_state)))
-                    sized, start_radius = nbrs, radius
-                    # Only searches that take `previous` (variable_h) can use the sizing.
                     if model.search.variable_h:
-                        start_radius = float(model.radius(state))
+                        # The tree scales the radius by h_i / max(h) of the state it is
+                        # built at, so each state is sized at its own radius (the larger
+                        # of the two would widen every particle's reach: 2.5x the candidate
+                        # pairs at the chunk start of an Evrard run, kept by later lists);
+                        # only searches that take `previous` can use the sizing.
+                        sized = nbrs
                         if bool(_finite(new_state)):
                             sized = _reallocate(model, new_state,
                                                 float(model.radius(new_state)), retries, nbrs)
-                    nbrs = _reallocate(model, state, start_radius, retries, sized)
+                        nbrs = _reallocate(model, state, float(model.radius(state)), retries,
+                                           sized)
+                    else:
+                        # A uniform-radius search needs one radius for the whole chunk.
+                        radius = max(float(model.radius(state)),
+                                     float(model.radius(new_state)))
+                        nbrs = _reallocate(model, state, radius, retries, nbrs)
                     continue
                 retries = 0
                 steps += int(taken)
