@@ -33,13 +33,11 @@ KEYS = ("steps", "wall_s", "compiles", "compile_s", "reallocations", "peak_rss_b
 def run_one(name, core, code):
     scene, *sets = RUNS[name]
     env = dict(os.environ)
-    # `python -c` puts its working folder first on sys.path: run from the code's folder
+    # `python -m` puts its working folder first on sys.path: run from the code's folder
     code = pathlib.Path(code or pathlib.Path(__file__).parent.parent).resolve()
     env["PYTHONPATH"] = str(code)
     with tempfile.TemporaryDirectory() as out:
-        cmd = ["taskset", "-c", str(core), sys.executable, "-c",
-               "import sys, jaxsph, jaxsph.cli; print(jaxsph.__file__, file=sys.stderr); "
-               "sys.exit(jaxsph.cli.main(sys.argv[1:]))", "run", scene,
+        cmd = ["taskset", "-c", str(core), sys.executable, "-m", "jaxsph.cli", "run", scene,
                "--out", out, "--no-compile-cache", "--no-plot", "--no-progress"]
         for s in sets:
             cmd += ["--set", s]
