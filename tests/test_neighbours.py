@@ -236,9 +236,9 @@ def test_reallocation_with_previous_never_shrinks_capacities():
 
 def test_grown_capacity_buckets_and_grows_geometrically():
     """A fresh capacity is the wanted slots rounded up to a 2^(1/4) bucket; one that must
-    grow past the old grows 1.25x more (or by a retry's larger head-room), so a count rising 1 % per re-allocation (a shock
-    forming) changes the static shapes O(log) times, never overflows, and wastes at most
-    1.25 x 2^(1/4) of the wanted slots."""
+    grow past the old grows 1.25x more (or by a retry's larger head-room), so a count
+    rising 1 % per re-allocation (a shock forming) changes the static shapes O(log) times,
+    never overflows, and wastes at most 1.25 x 2^(1/4) of the wanted slots."""
     from jaxsph.neighbours.base import CAPACITY_GROWTH, grown_capacity
     for want in (1, 7, 100, 1000, 12345):
         cap = grown_capacity(want, 1.0)
