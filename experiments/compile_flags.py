@@ -1,10 +1,10 @@
-"""Compile time against step time under XLA CPU flags (results/test_compile_flags.md).
+"""Compile time against step time under XLA CPU flags (results/compile_flags.md).
 
 Each measurement is a fresh process (XLA reads XLA_FLAGS once, when it starts) pinned to one
 core: the bench_engine 3D lattice (default hydro physics) settles for 4 steps, then one chunk
 of `--steps` RK2 steps is compiled ahead of time and run 5 times; printed: the compile's CPU
 seconds and the fastest run's CPU microseconds per particle per step. The settings alternate
-(A, B, A, B) so that a drift of the shared machine shows as disagreement between repeats.
+(A, B, A, B; jaxsph's own XLA options off on both sides) so that a drift of the shared machine shows as disagreement between repeats.
 
 Usage: python experiments/compile_flags.py [--flags "--xla_cpu_use_fusion_emitters=false"]
        [--case lattice] [--n 4096] [--steps 4] [--core 1] [--repeats 2]
@@ -47,7 +47,9 @@ def main() -> None:
         return
     for _ in range(args.repeats):
         for flags in ("", args.flags):
-            env = dict(os.environ, XLA_FLAGS=flags)
+            # JAXSPH_XLA_FLAGS=off: jaxsph adds none of its own (jaxsph.xla_options), so
+            # each side runs with exactly the flags named
+            env = dict(os.environ, XLA_FLAGS=flags, JAXSPH_XLA_FLAGS="off")
             cmd = ["taskset", "-c", str(args.core), sys.executable, os.path.abspath(__file__),
                    "--one", "--case", args.case, "--n", str(args.n), "--steps", str(args.steps)]
             out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)

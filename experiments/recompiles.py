@@ -30,19 +30,27 @@ JSON = RESULTS / "recompiles.json"
 KEYS = ("steps", "wall_s", "compiles", "compile_s", "reallocations", "peak_rss_bytes")
 
 
-def run_one(name, core, code):
-    scene, *sets = RUNS[name]
-    env = dict(os.environ)
+def run_cli(scene, sets, core, code=None, env=None, out=None):
+    """summary.json of `jaxsph run SCENE --set ...` in a fresh process on core `core`
+    (`code`: folder holding the jaxsph package; `env`: variables added to the environment;
+    `out`: folder kept for the snapshots, else a temporary one)."""
+    environ = dict(os.environ, **(env or {}))
     # `python -m` puts its working folder first on sys.path: run from the code's folder
     code = pathlib.Path(code or pathlib.Path(__file__).parent.parent).resolve()
-    env["PYTHONPATH"] = str(code)
-    with tempfile.TemporaryDirectory() as out:
+    environ["PYTHONPATH"] = str(code)
+    with tempfile.TemporaryDirectory() as scratch:
+        folder = out or scratch
         cmd = ["taskset", "-c", str(core), sys.executable, "-m", "jaxsph.cli", "run", scene,
-               "--out", out, "--no-compile-cache", "--no-plot", "--no-progress"]
+               "--out", str(folder), "--no-compile-cache", "--no-plot", "--no-progress"]
         for s in sets:
             cmd += ["--set", s]
-        subprocess.run(cmd, env=env, cwd=code, check=True, stdout=subprocess.DEVNULL)
-        summary = json.loads((pathlib.Path(out) / "summary.json").read_text())
+        subprocess.run(cmd, env=environ, cwd=code, check=True, stdout=subprocess.DEVNULL)
+        return json.loads((pathlib.Path(folder) / "summary.json").read_text())
+
+
+def run_one(name, core, code):
+    scene, *sets = RUNS[name]
+    summary = run_cli(scene, sets, core, code)
     return {k: summary[k] for k in KEYS}
 
 
