@@ -1,13 +1,13 @@
 """XLA:CPU compile options jaxsph sets when it is imported, before JAX starts its backend.
 
-`--xla_cpu_use_fusion_emitters=false`: XLA:CPU emits its fused loops with the older LLVM
-emitter instead of the MLIR fusion emitters (the default since jaxlib 0.5). jaxsph's
-programs are many small fusions (pair sums, the h solve's loops); with the older emitter
-they compile 1.4-2.6x faster and run as fast (experiments/results/xla_cpu_flags.md).
-Only the CPU backend reads it. An option already in XLA_FLAGS is left as written;
-JAXSPH_XLA_FLAGS=off sets nothing. Applied only for the jaxlib versions it was measured on
-(an option a jaxlib does not know aborts the process), and only if JAX has not started a
-backend yet (XLA reads XLA_FLAGS once, when it starts).
+`--xla_cpu_use_fusion_emitters=false`: XLA:CPU emits its fused loops with its older LLVM
+emitters instead of the MLIR fusion emitters. jaxsph's programs are many small fusions
+(pair sums, the h solve's loops); with the older emitters they compile faster, and the
+step ran as fast in all but one of the measured runs (experiments/results/xla_cpu_flags.md,
+compile_flags.md). Only the CPU backend reads it. An option already in XLA_FLAGS is left
+as written; JAXSPH_XLA_FLAGS=off sets nothing. Applied only for the jaxlib versions it was
+measured on (an option a jaxlib does not know aborts the process), and only if JAX has not
+started a backend yet (XLA reads XLA_FLAGS once, when it starts).
 """
 
 from __future__ import annotations
