@@ -277,6 +277,28 @@ def test_tree_reallocations_with_slowly_growing_pairs_keep_their_shapes():
     assert len(shapes) <= 3
 
 
+def test_sorted_1d_window_grows_geometrically_and_stays_exact():
+    """The sorted_1d window is a static capacity sized by `grown_capacity` as the pair
+    slots are: re-allocated with `previous` while the widest one-sided count rises 3 % at a
+    time (a rarefaction's low-density particles reaching into the dense gas), it keeps its
+    width for most steps, is never narrower than before, and the lists stay exact. (With
+    the window sized to each count without buckets: 9 widths in these 20 lists, 3 now.)"""
+    box = Box((-1.0,), (1.0,), True)
+    n = 400
+    x = np.linspace(-1, 1, n, endpoint=False)[:, None]
+    search = sorted_1d(box)
+    nbrs, widths = None, []
+    for step in range(20):
+        radius = 0.04 * 1.03**step
+        nbrs = search.allocate(jnp.asarray(x), radius, previous=nbrs)
+        assert not bool(nbrs.did_overflow)
+        reach = np.full(n, radius)
+        assert list_pairs(nbrs, x, reach, box) == brute_pairs(x, reach, box)
+        widths.append(nbrs.inner.w)
+    assert widths == sorted(widths)
+    assert len(set(widths)) <= 4
+
+
 def test_sorted_1d_overflow_is_flagged():
     box = Box((-1.0,), (1.0,), True)
     x = np.linspace(-1, 1, 400, endpoint=False)[:, None]

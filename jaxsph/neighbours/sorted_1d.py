@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 
 import jax
 import jax.numpy as jnp
@@ -29,6 +28,7 @@ from jaxsph.neighbours.base import (
     NeighbourList,
     Search,
     compact,
+    grown_capacity,
     like,
     max_displacement,
     pair_capacity,
@@ -133,9 +133,12 @@ def sorted_1d(box: Box, *, skin: float = 0.25, capacity_multiplier: float = 1.25
         real = radius > 0          # h = 0 marks a padding row (see `window`)
         need = _one_sided_counts(np.asarray(position[:, 0])[real],
                                  radius[real] * (1.0 + skin), box)
-        w = max(1, math.ceil(need * capacity_multiplier * grow) + 1)
-        if previous is not None:
-            w = max(w, previous.inner.w)
+        # The window is a static capacity like the pair slots: bucketed and grown
+        # geometrically (`grown_capacity`), so a need that keeps rising (a rarefaction's
+        # near-vacuum particles reaching into the dense gas) recompiles the step O(log)
+        # times; + 1 for the (w + 1)-th rank the overflow test looks at.
+        old = None if previous is None else previous.inner.w - 1
+        w = grown_capacity(max(need, 1), capacity_multiplier, old, grow) + 1
         if 2 * (w + 1) >= int(real.sum()):
             raise ValueError(
                 f"sorted_1d needs a window of {w} particles on each side but there are only "
