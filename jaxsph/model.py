@@ -219,19 +219,24 @@ def evaluate(model: Model, state, nbrs: NeighbourList, params):
     those of the full list bit for bit, for a fraction of the work. A subset
     that outgrows its capacity sets `did_overflow` (the host re-allocates).
     """
-    if state.counts is None:
-        fields, force, nbrs = gas_stage(model, state, nbrs, params)
-        term = model.term
-    else:
-        gas = gas_view(state)
-        gas_fields, force = None, None
-        if gas.n:
-            gas_fields, force, nbrs = gas_stage(model, gas, nbrs, params)
-        fields = all_fields(state, gas_fields)
-        term = compose(model.term)
+    fields, force, nbrs = evaluate_fields(model, state, nbrs, params)
+    term = model.term if state.counts is None else compose(model.term)
     rates = term.rates(state, fields, force, params)
     dt_max = term.max_dt(state, fields, force, params)
     return rates, fields, dt_max, nbrs
+
+
+def evaluate_fields(model: Model, state, nbrs: NeighbourList, params):
+    """The density stage of `evaluate`: (Fields [every row of `state`], Pairs for the
+    terms or None (no gas), NeighbourList with the overflow flag updated). Rows other
+    than gas (State.counts) get their `all_fields` placeholders."""
+    if state.counts is None:
+        return gas_stage(model, state, nbrs, params)
+    gas = gas_view(state)
+    gas_fields, force = None, None
+    if gas.n:
+        gas_fields, force, nbrs = gas_stage(model, gas, nbrs, params)
+    return all_fields(state, gas_fields), force, nbrs
 
 
 def padded_h(state, real):

@@ -171,6 +171,6 @@ def problem(*, position, mass, internal_energy, box, output_times, velocity=None
         from jaxsph.simulate import converge_smoothing, make_fields
 
         state, _, _ = converge_smoothing(model, state, model.allocate(state), params,
-                                         make_fields(model))
+                                         make_fields(model, dt_max=False))
     return Setup(name=name, model=model, state=state, params=params, output_times=times,
                  exact=exact, region=region, config=config, potential_energy=potential_energy)

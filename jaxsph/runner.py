@@ -168,7 +168,7 @@ def _run(plan, out, *, restart_from=None, progress=None, devices=1, files=1):
         # The t = 0 state with its fields (density, pressure, solved h), e.g. the Evrard
         # profiles at t/t_ff = 0. A restart point too: `--restart initial.hdf5` repeats
         # the run from its start (output index -1: the first output is snapshot_000).
-        fields0, _ = simulate.make_fields(setup.model)(
+        fields0, _ = simulate.make_fields(setup.model, dt_max=False)(
             plan.state, setup.model.allocate(plan.state), setup.params)
         restart.write_run_snapshot(
             os.path.join(out, "initial.hdf5"), setup, plan.state, fields0,

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph.integrate import get_integrator
-from jaxsph.model import Model, evaluate
+from jaxsph.model import Model, evaluate, evaluate_fields
 from jaxsph.physics import gravity as _gravity
 from jaxsph.physics import hydro as _hydro
 from jaxsph.physics import viscosity as _viscosity
@@ -194,19 +194,26 @@ def chunk_function(model: Model, steps_per_chunk: int, integrator: str = "rk2", 
 _FIELDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def make_fields(model: Model):
-    """jit(fields)(state, nbrs, params) -> (Fields, dt_max) for output and diagnostics.
-    One jit per model (the run's outputs, the t = 0 snapshot and the diagnostics share its
-    compilations), seeing the model through a weak proxy so it dies with the model."""
-    fn = _FIELDS.get(model)
+def make_fields(model: Model, dt_max: bool = True):
+    """jit(fields)(state, nbrs, params) -> (Fields, dt_max []) for output and diagnostics;
+    with `dt_max=False` -> (Fields, None): the density stage alone (`evaluate_fields`),
+    without the terms' pair sums that the time-step limit needs, a program about half the
+    size to compile (what the run loop uses: its outputs, h solves and the t = 0 snapshot
+    read the fields only). One jit per model and flag (the run's outputs, the t = 0
+    snapshot and the diagnostics share its compilations), seeing the model through a weak
+    proxy so it dies with the model."""
+    per_model = _FIELDS.setdefault(model, {})
+    fn = per_model.get(dt_max)
     if fn is None:
         proxy = weakref.proxy(model)
 
         def fields(state, nbrs, params):
-            _, f, dt_max, _ = evaluate(proxy, state, nbrs, params)
-            return f, dt_max
+            if not dt_max:
+                return evaluate_fields(proxy, state, nbrs, params)[0], None
+            _, f, limit, _ = evaluate(proxy, state, nbrs, params)
+            return f, limit
 
-        fn = _FIELDS[model] = jax.jit(fields)
+        fn = per_model[dt_max] = jax.jit(fields)
     return fn
 
 
@@ -543,7 +550,7 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
     check_run_setup(model, state)
     chunk = _compiled_chunk(model, steps_per_chunk, integrator, state.n)
     compiles0, compile_s0 = chunk.compiles, chunk.compile_s
-    fields_fn = make_fields(model)
+    fields_fn = make_fields(model, dt_max=False)
     steps, reallocations, outputs = int(start_step), int(start_reallocations), []
     # A fresh list, deterministic in the state alone (also at each output below): what
     # makes a restart from any snapshot bit for bit.

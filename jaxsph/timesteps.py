@@ -571,7 +571,7 @@ def run_individual(model: Model, state, params, *, output_times: Sequence[float]
         raise ValueError(f"dt_max must be a finite number > 0 or None, got {dt_max!r}")
     state = model.init_extra(state, params)
     check_run_setup(model, state)
-    fields_fn = simulate.make_fields(model)
+    fields_fn = simulate.make_fields(model, dt_max=False)
     stats = IndividualStats()
     steps, reallocations, outputs = int(start_step), int(start_reallocations), []
     compiled = {}

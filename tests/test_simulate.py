@@ -132,6 +132,23 @@ def test_output_states_satisfy_the_smoothing_constraint_beyond_the_list_cap():
     np.testing.assert_array_equal(state.smoothing_length, fields.smoothing_length)
 
 
+def test_fields_without_the_time_step_limit_are_the_evaluations_fields():
+    """`make_fields(model, dt_max=False)` (what the run loop compiles for its outputs and h
+    solves) runs the density stage alone; its Fields are `evaluate`'s, to round-off (two
+    programs, fused apart), on a 2D Sedov state whose list is compacted into subsets."""
+    from jaxsph.simulate import make_fields
+
+    setup = build("sedov", dim=2, n=16)
+    state = setup.model.init_extra(setup.state, setup.params)
+    nbrs = setup.model.allocate(state)
+    full, dt_max = make_fields(setup.model)(state, nbrs, setup.params)
+    alone, none = make_fields(setup.model, dt_max=False)(state, nbrs, setup.params)
+    assert none is None and float(dt_max) > 0
+    for name in ("density", "pressure", "sound_speed", "smoothing_length", "omega"):
+        np.testing.assert_allclose(getattr(alone, name), getattr(full, name), rtol=1e-13,
+                                   atol=0, err_msg=name)
+
+
 def test_compiled_chunks_die_with_their_model():
     """run keeps a model's compiled chunks for its next runs, but not beyond the model: a
     process that builds many models must not pile up executables."""
