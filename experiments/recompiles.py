@@ -1,4 +1,4 @@
-"""Compilations and re-allocations of tree-search runs, old code against new.
+"""Compilations and re-allocations of runs whose lists re-allocate, old code against new.
 
 Each run is `jaxsph run SCENE --set ... --no-compile-cache` in a fresh process on one pinned
 core; its summary.json gives steps, wall, compiles, compile time and re-allocations. With
@@ -24,6 +24,8 @@ RUNS = {
     "sedov-2d-n32": ["sedov", "dim=2"],
     "sedov-3d-n12": ["sedov", "n=12"],
     "evrard-n1000-tree-t1": ["evrard", "n=1000", "gravity=tree", "t_end=1.0"],
+    "rarefaction-400": ["rarefaction"],
+    "strong-shock-400": ["strong-shock"],
 }
 RESULTS = pathlib.Path(__file__).parent / "results"
 JSON = RESULTS / "recompiles.json"
@@ -57,7 +59,7 @@ def run_one(name, core, code):
 def render():
     data = json.loads(JSON.read_text())
     labels = list(data)
-    lines = ["# Recompilations of tree-search runs",
+    lines = ["# Recompilations of runs whose neighbour lists re-allocate",
              "",
              "`python experiments/recompiles.py` (one fresh process per run, one pinned core, "
              "`--no-compile-cache`, float64). Wall includes compilation; `stepping` is wall "
