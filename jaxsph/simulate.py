@@ -138,7 +138,8 @@ def chunk_function(model: Model, steps_per_chunk: int, integrator: str = "rk2", 
     step's physics limit dt_max fell below `dt_min` (that step is then not taken: the
     returned state is the last one whose limit was acceptable).
     info: {"prev_time": [] time before the last step taken, "dt_max": [] the limit of
-    the last step attempted, "dt_tripped": [] bool}.
+    the last step attempted, "dt_tripped": [] bool, "finite": [] bool, every value of
+    the returned state finite (`finite_fn`)}.
     evaluate_fn: (state, nbrs, params) -> (Rates, Fields, dt_max, nbrs), default
     `evaluate(model, ...)`; finite_fn: state -> [] bool, default every value finite. A
     sharded run (jaxsph.distributed) passes per-device versions whose dt_max, overflow flag
@@ -186,7 +187,8 @@ def chunk_function(model: Model, steps_per_chunk: int, integrator: str = "rk2", 
         (state, nbrs, taken, min_dt, prev_time, last_dt_max, tripped), _ = jax.lax.scan(
             body, carry, None, length=steps_per_chunk)
         return state, nbrs, taken, min_dt, {"prev_time": prev_time, "dt_max": last_dt_max,
-                                            "dt_tripped": tripped}
+                                            "dt_tripped": tripped,
+                                            "finite": finite_fn(state)}
 
     return chunk
 
@@ -593,7 +595,7 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
                         # pairs at the chunk start of an Evrard run, kept by later lists);
                         # only searches that take `previous` can use the sizing.
                         sized = nbrs
-                        if bool(_finite(new_state)):
+                        if bool(info["finite"]):
                             sized = _reallocate(model, new_state,
                                                 float(model.radius(new_state)), retries, nbrs)
                         nbrs = _reallocate(model, state, float(model.radius(state)), retries,
@@ -606,7 +608,7 @@ def run(model: Model, state, params, *, output_times: Sequence[float],
                     continue
                 retries = 0
                 steps += int(taken)
-                if not bool(_finite(new_state)):
+                if not bool(info["finite"]):
                     message = describe_non_finite(new_state, steps, float(info["prev_time"]))
                     raise NonFiniteError(message, step=steps, time=float(new_state.time),
                                          fields=non_finite_fields(new_state),
