@@ -49,7 +49,10 @@ def _enable_compilation_cache():
         atexit.register(shutil.rmtree, cache, ignore_errors=True)
         os.environ["JAXSPH_COMPILATION_CACHE"] = cache      # inherited by the workers
     jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    # Every program is kept, however quick to compile (JAXSPH_COMPILATION_CACHE_MIN_S=0.5
+    # keeps only those above 0.5 s): experiments/results/test_cache_threshold.md.
+    minimum = float(os.environ.get("JAXSPH_COMPILATION_CACHE_MIN_S", "0"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", minimum)
 
 
 _enable_compilation_cache()
