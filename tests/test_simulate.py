@@ -135,12 +135,14 @@ def test_output_states_satisfy_the_smoothing_constraint_beyond_the_list_cap():
 def test_fields_without_the_time_step_limit_are_the_evaluations_fields():
     """`make_fields(model, dt_max=False)` (what the run loop compiles for its outputs and h
     solves) runs the density stage alone; its Fields are `evaluate`'s, to round-off (two
-    programs, fused apart), on a 2D Sedov state whose list is compacted into subsets."""
+    programs, fused apart), on the default Sod state (the Cullen-Dehnen switch's alpha in
+    the state) with its list compacted into subsets."""
     from jaxsph.simulate import make_fields
 
-    setup = build("sedov", dim=2, n=16)
+    setup = build("sod", resolution=100)
     state = setup.model.init_extra(setup.state, setup.params)
-    nbrs = setup.model.allocate(state)
+    nbrs = setup.model.allocate(state, compact=True)
+    assert nbrs.gather_capacity is not None
     full, dt_max = make_fields(setup.model)(state, nbrs, setup.params)
     alone, none = make_fields(setup.model, dt_max=False)(state, nbrs, setup.params)
     assert none is None and float(dt_max) > 0
