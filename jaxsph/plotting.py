@@ -61,8 +61,8 @@ def plot_profiles(snapshots, exact_fn, path=None, *, region=None, title=None, xl
 def _fixed_margins(fig, rows: int, cols: int, *, left=0.6, right=0.15, bottom=0.5,
                    top=0.35, between_x=0.65, between_y=0.55):
     """Margins and gaps given in inches (tick labels, titles), set directly: the figure's
-    layout without `tight_layout`, which draws every text once more to measure it (0.4 s
-    of the 2 s a 3 x 4 figure took on one core of this machine)."""
+    layout without `tight_layout`, which draws every text once more to measure it
+    (experiments/results/cli_startup.md)."""
     width, height = fig.get_size_inches()
     axes_w = (width - left - right - (cols - 1) * between_x) / cols
     axes_h = (height - bottom - top - (rows - 1) * between_y) / rows

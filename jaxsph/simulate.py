@@ -199,9 +199,9 @@ _FIELDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 def make_fields(model: Model, dt_max: bool = True):
     """jit(fields)(state, nbrs, params) -> (Fields, dt_max []) for output and diagnostics;
     with `dt_max=False` -> (Fields, None): the density stage alone (`evaluate_fields`),
-    without the terms' pair sums that the time-step limit needs, a program about half the
-    size to compile (what the run loop uses: its outputs, h solves and the t = 0 snapshot
-    read the fields only). One jit per model and flag (the run's outputs, the t = 0
+    without the terms' pair sums that the time-step limit needs: a smaller program to
+    compile (what the run loop uses: its outputs, h solves and the t = 0 snapshot read the
+    fields only; experiments/results/recompiles.md). One jit per model and flag (the run's outputs, the t = 0
     snapshot and the diagnostics share its compilations), seeing the model through a weak
     proxy so it dies with the model."""
     per_model = _FIELDS.setdefault(model, {})
