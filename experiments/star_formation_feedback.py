@@ -40,7 +40,7 @@ from jaxsph.scenes import build
 from jaxsph.scenes.sedov import measure, with_supernova
 from jaxsph.simulate import run
 from jaxsph.space import Box
-from jaxsph.state import BIRTH_TIME, INITIAL_MASS, Fields, gas_view, make_state
+from jaxsph.state import BIRTH_TIME, INITIAL_MASS, INJECTED, Fields, gas_view, make_state
 
 RESULTS = pathlib.Path(__file__).parent / "results"
 G = sf.gravitational_constant()
@@ -92,7 +92,7 @@ def energy_budget(seeds):
         state = sf.with_star_slots(_gas(400, dtype=dtype), 1)
         extra = {**state.extra, BIRTH_TIME: state.extra[BIRTH_TIME].at[400].set(-2 * DELAY),
                  INITIAL_MASS: state.extra[INITIAL_MASS].at[400].set(1e-5),
-                 fb.DONE: jnp.zeros(state.n, dtype)}
+                 fb.DONE: jnp.zeros(state.n, dtype), INJECTED: jnp.zeros(state.n, dtype)}
         state = state.replace(mass=state.mass.at[400].set(1e-5),
                               position=state.position.at[400].set(0.5), extra=extra)
         new = jax.jit(lambda s: fb.feedback(kernel, box).operator(s, None, {}, 0.0))(state)

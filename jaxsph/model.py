@@ -84,18 +84,8 @@ class Model:
 
     def init_extra(self, state, params):
         """`state` with every missing State.extra field the terms declare set to its
-        initial value (Term.extra_init, a function of the state and params); fields
-        already present are kept."""
-        missing = {k: f for k, f in (self.term.extra_init or {}).items() if k not in state.extra}
-        if not missing:
-            return state
-        extra = dict(state.extra)
-        for key, init in missing.items():
-            value = cast_extra(init(state, params), state.internal_energy.dtype)
-            if value.ndim == 0 or value.shape[0] != state.n:   # a per-particle field
-                value = jnp.broadcast_to(value, state.internal_energy.shape)
-            extra[key] = value
-        return state.replace(extra=extra)
+        initial value (`init_term_extra` of the model's term)."""
+        return init_term_extra(self.term, state, params)
 
     def gather_radius(self, smoothing_length, radius):
         """[n] radius within which particle i's density stage may need partners: the
@@ -206,6 +196,22 @@ def all_fields(state, gas_fields: Fields | None) -> Fields:
                   smoothing_length=jnp.concatenate([gas_fields.smoothing_length,
                                                     state.smoothing_length[g:]]),
                   omega=pad_rows(gas_fields.omega, n, 1.0))
+
+
+def init_term_extra(term, state, params):
+    """`state` with every missing State.extra field `term` declares set to its initial
+    value (Term.extra_init, a function of the state and params, broadcast to one value per
+    particle); fields already present are kept."""
+    missing = {k: f for k, f in (term.extra_init or {}).items() if k not in state.extra}
+    if not missing:
+        return state
+    extra = dict(state.extra)
+    for key, init in missing.items():
+        value = cast_extra(init(state, params), state.internal_energy.dtype)
+        if value.ndim == 0 or value.shape[0] != state.n:   # a per-particle field
+            value = jnp.broadcast_to(value, state.internal_energy.shape)
+        extra[key] = value
+    return state.replace(extra=extra)
 
 
 def evaluate(model: Model, state, nbrs: NeighbourList, params):

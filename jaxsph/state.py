@@ -47,6 +47,18 @@ BIRTH_TIME, INITIAL_MASS = "birth_time", "initial_mass"
 # is what the operators leave unchanged (diagnostics.energies "budget").
 RADIATED, INJECTED, BIRTH_INTERNAL_ENERGY = "radiated", "injected", "birth_internal_energy"
 ENERGY_LEDGER = {RADIATED: 1.0, BIRTH_INTERNAL_ENERGY: 1.0, INJECTED: -1.0}
+
+
+def require_extra(state, key: str, who: str):
+    """state.extra[key], or a ValueError naming the remedy when the state lacks it (at trace
+    time: the keys of State.extra are static). A term's operator reads the fields it declares
+    (Term.extra_init) this way, so a state that skipped Model.init_extra is refused, not
+    given a silent zero."""
+    if key not in state.extra:
+        raise ValueError(f"{who} needs State.extra[{key!r}], which this state lacks (it has "
+                         f"{sorted(state.extra)}); Model.init_extra(state, params) adds every "
+                         "field the model's terms declare (simulate.run does it first)")
+    return state.extra[key]
 # State.extra fields counting, per particle, what did not fit a static capacity: a run stops
 # with simulate.CapacityError when one is > 0 (problems travel as flags, never silently).
 STAR_OVERFLOW = "star_overflow"

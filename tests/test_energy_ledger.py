@@ -13,7 +13,7 @@ import pytest
 
 from jaxsph.diagnostics import energies, energy_ledger
 from jaxsph.kernels import get_kernel
-from jaxsph.model import all_fields
+from jaxsph.model import all_fields, init_term_extra
 from jaxsph.physics import cooling as cooling_
 from jaxsph.physics import feedback as fb
 from jaxsph.physics import star_formation as sf
@@ -39,14 +39,8 @@ def _dense_gas(n, dtype):
     u = float(cooling_.u_from_temperature(1e5))
     gas = make_state(rng.uniform(0, 1, (n, 3)), rng.normal(0, 10, (n, 3)),
                      1e-6 * (1 + rng.uniform(0, 1, n)), u, 0.1, dtype=dtype)
-    state = cooling_.init_radiated(sf.with_star_slots(gas, n, seed=2))
     term = _operators()
-    extra = dict(state.extra)
-    for key, init in term.extra_init.items():
-        if key not in extra:
-            extra[key] = jnp.broadcast_to(jnp.asarray(init(state, {}), dtype),
-                                          state.mass.shape).astype(dtype)
-    return term, state.replace(extra=extra)
+    return term, init_term_extra(term, sf.with_star_slots(gas, n, seed=2), {})
 
 
 def _fields(state, n_H):
@@ -106,6 +100,20 @@ def test_conversion_keeps_the_ledger_on_the_star_row():
     before, after = energy_ledger(state), energy_ledger(new)
     for key in (RADIATED, INJECTED):
         assert float(after[key]) == pytest.approx(float(before[key]), rel=1e-15)
+
+
+def test_operators_refuse_a_state_without_their_ledger_fields():
+    """An operator called on a state that skipped Model.init_extra is refused with the
+    remedy (not handed a silent zero): cooling without "radiated", feedback without
+    "injected"."""
+    term, state = _dense_gas(8, jnp.float64)
+    fields = _fields(state, 100.0)
+    params = {"cooling": cooling_.cooling_params(1.0, jnp.float64)}
+    for key, operator in ((RADIATED, cooling_.cooling().operator),
+                          (INJECTED, fb.feedback(KERNEL, BOX, delay_myr=0.0).operator)):
+        extra = {k: v for k, v in state.extra.items() if k != key}
+        with pytest.raises(ValueError, match=f"needs State.extra\\['{key}'\\].*init_extra"):
+            operator(state.replace(extra=extra), fields, params, jnp.asarray(MYR))
 
 
 def test_a_state_without_operators_has_no_ledger():

@@ -15,7 +15,7 @@ from jaxsph.physics import cooling as cooling_
 from jaxsph.physics import feedback as fb
 from jaxsph.physics import star_formation as sf
 from jaxsph.space import Box
-from jaxsph.state import BIRTH_TIME, INITIAL_MASS, gas_view, make_state
+from jaxsph.state import BIRTH_TIME, INITIAL_MASS, INJECTED, gas_view, make_state
 
 KERNEL = get_kernel("cubic", 3)
 BOX = Box(lower=(0.0,) * 3, upper=(1.0,) * 3, periodic=True)
@@ -45,6 +45,7 @@ def _stars(n_gas=400, births=(-2.0, -2.0, 0.5, -2.0), done=(0, 0, 0, 1), dtype=j
     extra[BIRTH_TIME] = extra[BIRTH_TIME].at[rows].set(jnp.asarray(births, dtype) * DELAY)
     extra[INITIAL_MASS] = extra[INITIAL_MASS].at[rows].set(jnp.asarray(m_star, dtype))
     extra[fb.DONE] = jnp.zeros(state.n, dtype).at[rows].set(jnp.asarray(done, dtype))
+    extra[INJECTED] = jnp.zeros(state.n, dtype)          # feedback's energy ledger, empty
     position = state.position.at[rows].set(
         jnp.asarray(0.5 + 0.05 * rng.uniform(-1, 1, (len(rows), 3)), dtype))
     return state.replace(mass=state.mass.at[rows].set(jnp.asarray(0.8 * m_star, dtype)),

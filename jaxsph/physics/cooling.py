@@ -29,7 +29,7 @@ import numpy as np
 from jaxsph.physics import cooling_rates as rates_
 from jaxsph.physics.term import Term
 from jaxsph.state import RADIATED as _RADIATED
-from jaxsph.state import zero_rates
+from jaxsph.state import require_extra, zero_rates
 
 KPC_CM = 3.0856775814913673e21
 MSUN_G = 1.3271244e26 / 6.67430e-8   # GM_sun (IAU 2015) / G (CODATA 2018), as jaxsph.units
@@ -244,7 +244,8 @@ def cooling(*, units=GALACTIC, t_floor: float = 1e4, dt_factor: float | None = N
         else:
             u_new = implicit_integrate(u, fields.density, dt, photo, units=units,
                                        t_floor=t_floor, scale=params["cooling"]["scale"])
-        extra = {**state.extra, RADIATED: state.extra[RADIATED] + (u - u_new)}
+        radiated = require_extra(state, RADIATED, "cooling")
+        extra = {**state.extra, RADIATED: radiated + (u - u_new)}
         return state.replace(internal_energy=u_new, extra=extra)
 
     if dt_factor is None:

@@ -33,7 +33,7 @@ from jaxsph.physics import cooling as cooling_
 from jaxsph.physics import cooling_rates as rates_
 from jaxsph.physics import star_formation
 from jaxsph.physics.term import ALL, Term
-from jaxsph.state import BIRTH_TIME, INITIAL_MASS, INJECTED, zero_rates
+from jaxsph.state import BIRTH_TIME, INITIAL_MASS, INJECTED, require_extra, zero_rates
 
 SN_ENERGY_ERG = 1e51
 AGORA_SN_PER_MSUN = 0.010989
@@ -155,8 +155,8 @@ def feedback(kernel: Kernel, box, *, units=cooling_.GALACTIC,
                                                          extra[KEY][:g]))
         extra[DONE] = extra[DONE].at[rows].max(real.astype(extra[DONE].dtype))
         du = jnp.where(gas_mass > 0, du, 0.0)
-        received = extra.get(INJECTED, jnp.zeros_like(state.internal_energy))
-        extra[INJECTED] = received.at[:g].add(du)      # the energy ledger (its init is 0)
+        received = require_extra(state, INJECTED, "feedback")   # the energy ledger
+        extra[INJECTED] = received.at[:g].add(du)
         return state.replace(internal_energy=state.internal_energy.at[:g].add(du),
                              extra=extra)
 

@@ -277,4 +277,5 @@ def with_supernova(setup):
     state = state.replace(mass=state.mass.at[g].set(m_star),
                           position=state.position.at[g].set(0.0), extra=extra)
     term = fb.feedback(setup.model.kernel, setup.model.box)
-    return dataclasses.replace(setup.model, term=compose(setup.model.term, term)), state, u0
+    model = dataclasses.replace(setup.model, term=compose(setup.model.term, term))
+    return model, model.init_extra(state, setup.params), u0   # with the energy ledger
