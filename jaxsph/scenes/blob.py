@@ -138,8 +138,7 @@ def blob_setup(config: dict) -> Setup:
     spacing = np.where(is_cloud, 1.0 / (n * chi ** (1.0 / dim)), 1.0 / n)
     h = config["eta"] * spacing
     state = hydro_state(config, make_state(position, velocity, mass, u, h, dtype=dtype))
-    search = "tree" if config["neighbours"] == "auto" else config["neighbours"]
-    model = hydro_model({**config, "neighbours": search}, box(dim), initial_h=h)
+    model = hydro_model(config, box(dim), initial_h=h)
     times = tuple(config["t_end"] * k / config["outputs"]
                   for k in range(1, config["outputs"] + 1))
     setup = Setup(name="blob", model=model, state=state, params=hydro_params(config),

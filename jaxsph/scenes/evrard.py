@@ -159,10 +159,9 @@ def evrard_setup(config: dict) -> Setup:
     # auto = the tree: the cell list has one cutoff (2.5 max h) for all particles, and
     # after the bounce max h (expanding envelope) and the collapsed core make its lists
     # and cells explode (N = 1024 was OOM-killed at 19.6 GB RSS by t = 1.6).
-    search_name = "tree" if config["neighbours"] == "auto" else config["neighbours"]
     gravity_term, gravity_params, potential_energy = self_gravity(config, position,
                                                                   np.full(n, mass), dtype)
-    model = hydro_model({**config, "neighbours": search_name}, BOX, extra_terms=(gravity_term,))
+    model = hydro_model(config, BOX, extra_terms=(gravity_term,))
     params = hydro_params(config)
     params["timestep"] = {**params["timestep"], **gravity_params["timestep"]}
     params["gravity"] = gravity_params["gravity"]

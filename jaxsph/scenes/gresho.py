@@ -89,9 +89,8 @@ def gresho_setup(config: dict) -> Setup:
         # alpha_max as for the shock tubes), else alpha = 1 damps the first ~0.2 in time.
         switch = get_switch(config["switch"], get_kernel(config["kernel"], 2))
         state = init_extra(switch, state, config["alpha_min"])
-    # Near-uniform h: the cell list is safe here, but the tree is the default for 2D scenes.
-    search = "tree" if config["neighbours"] == "auto" else config["neighbours"]
-    model = hydro_model({**config, "neighbours": search}, BOX, initial_h=h)
+    # Near-uniform h: the cell list is safe here, but auto (the tree in 2D) is the default.
+    model = hydro_model(config, BOX, initial_h=h)
 
     def exact(r_, t):
         r_ = np.asarray(r_, float)

@@ -279,7 +279,6 @@ def galaxy_setup(config: dict) -> Setup:
     state = particles(gas=gas, dark_matter=dark_matter, stars=stars, dtype=dtype)
     extent = 1.05 * float(np.max(np.abs(np.asarray(state.position))))
     box = Box(lower=(-extent,) * 3, upper=(extent,) * 3, periodic=False)
-    search = "tree" if config["neighbours"] == "auto" else config["neighbours"]
     extra_terms = []
     kernel = get_kernel(config["kernel"], 3)
     if config["physics"] == "galaxy":
@@ -304,7 +303,7 @@ def galaxy_setup(config: dict) -> Setup:
             own = (self_energy(state, params) if self_energy is not None
                    else direct_potential_energy(state, params))
             return own + external.halo_energy(state, params)
-    model = hydro_model({**config, "neighbours": search}, box,
+    model = hydro_model(config, box,
                         extra_terms=(*gravity_terms, *extra_terms), initial_h=h)
     params = hydro_params(config)
     params["timestep"] = {**params["timestep"], **gravity_params["timestep"]}

@@ -109,8 +109,7 @@ def kh_setup(config: dict) -> Setup:
     u = PRESSURE / ((config["gamma"] - 1.0) * rho)
     h = np.full(len(position), config["eta"] / n)
     state = hydro_state(config, make_state(position, velocity, mass, u, h, dtype=dtype))
-    search = "tree" if config["neighbours"] == "auto" else config["neighbours"]
-    model = hydro_model({**config, "neighbours": search}, BOX, initial_h=h)
+    model = hydro_model(config, BOX, initial_h=h)
     times = tuple(config["t_end"] * k / config["outputs"]
                   for k in range(1, config["outputs"] + 1))
     setup = Setup(name="kelvin-helmholtz", model=model, state=state,

@@ -84,8 +84,7 @@ def noh_setup(config: dict) -> Setup:
     h = np.full(len(position), config["eta"] * spacing)
     state = hydro_state(config, make_state(position, velocity, mass, u, h, dtype=dtype))
     box = Box(lower=(-radius,) * dim, upper=(radius,) * dim, periodic=False)
-    search = "tree" if config["neighbours"] == "auto" else config["neighbours"]
-    model = hydro_model({**config, "neighbours": search}, box, initial_h=h)
+    model = hydro_model(config, box, initial_h=h)
     times = tuple(config["t_end"] * k / config["outputs"] for k in range(1, config["outputs"] + 1))
 
     def exact(r_, t):

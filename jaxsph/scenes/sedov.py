@@ -121,8 +121,7 @@ def sedov_setup(config: dict) -> Setup:
     state = hydro_state(config, make_state(position, np.zeros_like(position), mass, u, h,
                                            dtype=dtype))
     box = Box(lower=(-0.5,) * dim, upper=(0.5,) * dim, periodic=True)
-    search_name = "tree" if config["neighbours"] == "auto" else config["neighbours"]
-    model = hydro_model({**config, "neighbours": search_name}, box, initial_h=h)
+    model = hydro_model(config, box, initial_h=h)
     radii = [config["radius"] * k / config["outputs"] for k in range(1, config["outputs"] + 1)]
     times = tuple(float(exact_sedov.shock_time(r, gamma=gamma, dim=dim, energy=energy,
                                                density=rho0)) for r in radii)

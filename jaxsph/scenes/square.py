@@ -75,8 +75,7 @@ def square_setup(config: dict) -> Setup:
     h = config["eta"] * spacing
     velocity = np.broadcast_to(np.array([config["vx"], config["vy"]]), position.shape)
     state = hydro_state(config, make_state(position, velocity, mass, u, h, dtype=dtype))
-    search = "tree" if config["neighbours"] == "auto" else config["neighbours"]
-    model = hydro_model({**config, "neighbours": search}, BOX, initial_h=h)
+    model = hydro_model(config, BOX, initial_h=h)
     times = tuple(config["t_end"] * k / config["outputs"] for k in range(1, config["outputs"] + 1))
     v = (config["vx"], config["vy"])
 
