@@ -48,6 +48,14 @@ BIRTH_TIME, INITIAL_MASS = "birth_time", "initial_mass"
 RADIATED, INJECTED, BIRTH_INTERNAL_ENERGY = "radiated", "injected", "birth_internal_energy"
 ENERGY_LEDGER = {RADIATED: 1.0, BIRTH_INTERNAL_ENERGY: 1.0, INJECTED: -1.0}
 
+# State.extra fields counting, per particle, what did not fit a static capacity: a run stops
+# with simulate.CapacityError when one is > 0 (problems travel as flags, never silently).
+STAR_OVERFLOW = "star_overflow"
+CAPACITY_FLAGS = {STAR_OVERFLOW: (
+    "gas particle(s) drawn to become stars found no free star slot (the conversion was not "
+    "made); give the state more slots: physics.star_formation.with_star_slots(state, "
+    "capacity)")}
+
 
 def require_extra(state, key: str, who: str):
     """state.extra[key], or a ValueError naming the remedy when the state lacks it (at trace
@@ -59,13 +67,6 @@ def require_extra(state, key: str, who: str):
                          f"{sorted(state.extra)}); Model.init_extra(state, params) adds every "
                          "field the model's terms declare (simulate.run does it first)")
     return state.extra[key]
-# State.extra fields counting, per particle, what did not fit a static capacity: a run stops
-# with simulate.CapacityError when one is > 0 (problems travel as flags, never silently).
-STAR_OVERFLOW = "star_overflow"
-CAPACITY_FLAGS = {STAR_OVERFLOW: (
-    "gas particle(s) drawn to become stars found no free star slot (the conversion was not "
-    "made); give the state more slots: physics.star_formation.with_star_slots(state, "
-    "capacity)")}
 
 
 def integrated(value) -> bool:
