@@ -378,7 +378,8 @@ class CompiledChunk:
             leaves, tree = jax.tree_util.tree_flatten(args)
             key = (tree, tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves))
             if key not in getattr(self, "_checked", set()):
-                self._check_memory(self.jitted.lower(*args).compile())
+                wide = any(getattr(x, "dtype", None) == np.float64 for x in leaves)
+                self._check_memory(self.jitted.lower(*args).compile(), wide)
                 self._checked = getattr(self, "_checked", set()) | {key}
         t0 = time.perf_counter()
         out = self.jitted(*args)
@@ -388,7 +389,7 @@ class CompiledChunk:
             self.compile_s += time.perf_counter() - t0
         return out
 
-    def _check_memory(self, compiled):
+    def _check_memory(self, compiled, float64: bool = True):
         try:
             ma = compiled.memory_analysis()
             plan = int(ma.argument_size_in_bytes + ma.output_size_in_bytes
@@ -398,11 +399,13 @@ class CompiledChunk:
         self.plan_bytes = plan
         free = available_memory_bytes()
         if free is not None and plan > MEMORY_FRACTION * free:
+            remedy = "fewer particles, dtype=float32," if float64 else "fewer particles"
             raise MemoryError(
                 f"the compiled step needs {plan / 2**30:.2f} GiB (XLA's buffer plan, "
-                f"{plan / self.n / 1024:.1f} KiB per particle for {self.n} particles) but only "
-                f"{free / 2**30:.2f} GiB are available; use fewer particles, dtype=float32, "
-                "or a machine with more memory")
+                f"{plan / self.n / 1024:.1f} KiB per particle for {self.n} particles), more "
+                f"than {MEMORY_FRACTION:.0%} of the {free / 2**30:.2f} GiB available (the "
+                f"rest is left to the host's own arrays); use {remedy} or a machine with "
+                "more memory")
 
 
 def converge_smoothing(model: Model, state, nbrs, params, fields_fn, *, max_rounds: int = 6,

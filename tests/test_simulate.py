@@ -96,15 +96,19 @@ def test_second_run_of_a_model_compiles_nothing_and_counts_compiles():
     np.testing.assert_array_equal(first.final_state.position, second.final_state.position)
 
 
-def test_a_step_too_large_for_memory_is_refused_before_running(monkeypatch):
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_a_step_too_large_for_memory_is_refused_before_running(monkeypatch, dtype):
+    """The refusal names the plan, the share of the available memory it may take, and
+    remedies that apply: float32 only to a float64 run."""
     import jaxsph.simulate as simulate
 
-    setup = build("sod", resolution=64, smoothing="fixed", t_end=0.02)
+    setup = build("sod", resolution=64, smoothing="fixed", t_end=0.02, dtype=dtype)
     monkeypatch.setattr(simulate, "MEMORY_FRACTION", 1e-9)
     monkeypatch.setattr(simulate, "MEMORY_CHECK_MIN_N", 0)
     steps = []
-    with pytest.raises(MemoryError, match=r"needs .* GiB .* per particle .* only .* GiB are "
-                                          r"available; use fewer particles, dtype=float32"):
+    remedy = "fewer particles, dtype=float32, or" if dtype == "float64" else "fewer particles or"
+    with pytest.raises(MemoryError, match=r"needs .* GiB .* per particle .*\), more than 0% of "
+                                          r"the .* GiB available .*; use " + remedy):
         run(setup.model, setup.state, setup.params, output_times=setup.output_times,
             on_chunk=lambda s, k: steps.append(k))
     assert steps == []
