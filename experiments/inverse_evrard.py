@@ -8,8 +8,8 @@ rollouts (`differentiable.rollout`, RK2 with a fixed step count per segment, one
 per data time, chained), so the data come from another time-step sequence than the model
 (not the model's own output). Starting 30 % off (u0 = 0.065), Gauss-Newton on the scalar
 u0: r(u0) = (E_model - E_data) / |E_total(0)|, J = dr/du0 by forward mode (`jax.jvp`,
-one pass for one parameter), u0 <- u0 - (J . r) / (J . J). J is checked once against a
-central difference.
+one pass for one parameter), u0 <- u0 - (J . r) / (J . J) until the step is below 1e-4 of
+u0 (the truth is only reported). J is checked once against a central difference.
 
   python experiments/inverse_evrard.py [--n 1024] [--iterations 6]
 Writes experiments/results/inverse_evrard_n<N>.{json,md}.
@@ -134,9 +134,12 @@ def recover(n: int = 1024, iterations: int = 6, start: float = START_U0,
         history.append({"iteration": it, "u0": float(u0), "loss": float(r @ r),
                         "relative_error": abs(float(u0) - TRUE_U0) / TRUE_U0})
         print(json.dumps(history[-1]), flush=True)
-        if it == iterations or history[-1]["relative_error"] < tolerance:
+        step = -float(j @ r) / float(j @ j)
+        history[-1]["step"] = step
+        # Stop on the data alone (the step's size), never on the known answer.
+        if it == iterations or abs(step) < tolerance * abs(float(u0)):
             break
-        u0 = u0 - float(j @ r) / float(j @ j)
+        u0 = u0 + step
     return {"n": n, "times": TIMES, "true_u0": TRUE_U0, "start_u0": start,
             "data": data.tolist(), "scale": scale, "adaptive_steps_true": steps_true,
             "adaptive_steps_start": steps_start,
